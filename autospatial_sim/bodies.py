@@ -1,0 +1,137 @@
+"""Pedestrian bodies in PyBullet: articulated humanoids driven by a walk clip, or fast capsules.
+
+The humanoid is `pybullet_data/humanoid/humanoid.urdf` (Y-up, facing +x) posed from
+`data/motions/humanoid3d_walk.txt`; its gait phase follows the distance walked, so feet do not
+slide, and a pedestrian at rest stands in a neutral pose. Either body faces its walking direction.
+"""
+from __future__ import annotations
+
+import json
+import math
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from . import _pybullet  # noqa: F401  (imported quietly first)
+import pybullet as p
+import pybullet_data
+
+from .quiet import quiet_native_output
+
+HUMANOID_URDF = "humanoid/humanoid.urdf"
+WALK_CLIP = Path(pybullet_data.getDataPath()) / "data" / "motions" / "humanoid3d_walk.txt"
+REFERENCE_SCALE = 0.25        # the clip is recorded for a humanoid loaded at this scale
+REFERENCE_HEIGHT = 1.62       # metres, standing height at REFERENCE_SCALE
+STANDING_ROOT_HEIGHT = 0.885  # root height of the neutral pose at REFERENCE_SCALE
+# clip layout after [duration, root xyz, root quat]: (joint index in the URDF, dofs)
+CLIP_JOINTS = ((1, 4), (2, 4), (3, 4), (4, 1), (5, 4), (6, 4), (7, 1), (9, 4), (10, 1), (11, 4), (12, 4), (13, 1))
+Y_UP_TO_Z_UP = p.getQuaternionFromEuler([math.pi / 2, 0.0, 0.0])
+
+SHIRTS = [(0.80, 0.15, 0.15), (0.15, 0.35, 0.80), (0.15, 0.60, 0.25), (0.90, 0.75, 0.10), (0.55, 0.25, 0.65),
+          (0.95, 0.95, 0.95), (0.20, 0.20, 0.22), (0.95, 0.50, 0.15), (0.30, 0.70, 0.75), (0.60, 0.40, 0.25)]
+TROUSERS = [(0.12, 0.15, 0.30), (0.20, 0.20, 0.20), (0.45, 0.40, 0.30), (0.30, 0.30, 0.35), (0.55, 0.50, 0.45)]
+SKIN = [(0.96, 0.80, 0.69), (0.87, 0.67, 0.52), (0.68, 0.48, 0.34), (0.45, 0.31, 0.21)]
+SHOES = (0.10, 0.08, 0.07)
+# humanoid link index -> clothing part
+LINK_PART = {0: "trousers", 1: "shirt", 2: "skin", 3: "trousers", 4: "trousers", 5: "shoes", 6: "shirt",
+             7: "skin", 8: "skin", 9: "trousers", 10: "trousers", 11: "shoes", 12: "shirt", 13: "skin", 14: "skin"}
+
+
+@lru_cache(maxsize=1)
+def walk_clip() -> tuple[np.ndarray, list[list[list[float]]], float]:
+    """(root heights per frame, joint targets per frame in PyBullet order, stride per cycle in m)."""
+    frames = np.array(json.loads(WALK_CLIP.read_text())["Frames"], float)
+    targets = []
+    for frame in frames:
+        values, k = [], 8
+        for _, dofs in CLIP_JOINTS:
+            v = frame[k:k + dofs]
+            values.append([v[1], v[2], v[3], v[0]] if dofs == 4 else [v[0]])  # wxyz -> xyzw
+            k += dofs
+        targets.append(values)
+    stride = float(np.linalg.norm(frames[-1, [1, 3]] - frames[0, [1, 3]]))
+    return frames[:, 2], targets, stride
+
+
+def _nlerp(a: list[float], b: list[float], t: float) -> list[float]:
+    if len(a) == 1:
+        return [a[0] + (b[0] - a[0]) * t]
+    qa, qb = np.array(a), np.array(b)
+    if qa @ qb < 0:
+        qb = -qb
+    q = qa + (qb - qa) * t
+    return (q / np.linalg.norm(q)).tolist()
+
+
+def random_style(rng: np.random.Generator) -> dict:
+    return {"shirt": SHIRTS[rng.integers(len(SHIRTS))], "trousers": TROUSERS[rng.integers(len(TROUSERS))],
+            "skin": SKIN[rng.integers(len(SKIN))], "shoes": SHOES, "height": float(rng.uniform(1.55, 1.90))}
+
+
+class HumanoidBody:
+    kind = "humanoid"
+
+    def __init__(self, client, style: dict):
+        self.client = client
+        self.scale = REFERENCE_SCALE * style["height"] / REFERENCE_HEIGHT
+        with quiet_native_output():
+            self.uid = client.loadURDF(HUMANOID_URDF, [0, 0, -10], Y_UP_TO_Z_UP, globalScaling=self.scale,
+                                       useFixedBase=True)
+        self.height = style["height"]
+        self.apply_style(style)
+
+    def apply_style(self, style: dict) -> None:
+        for link, part in LINK_PART.items():
+            self.client.changeVisualShape(self.uid, link, rgbaColor=[*style[part], 1.0])
+
+    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool) -> None:
+        heights, targets, stride = walk_clip()
+        factor = self.scale / REFERENCE_SCALE
+        if moving:
+            phase = (walked / (stride * factor)) % 1.0 * (len(targets) - 1)
+            i = int(phase)
+            t = phase - i
+            joint_values = [_nlerp(a, b, t) for a, b in zip(targets[i], targets[i + 1])]
+            z = (heights[i] + (heights[i + 1] - heights[i]) * t) * factor
+        else:
+            joint_values = [[0.0, 0.0, 0.0, 1.0] if dofs == 4 else [0.0] for _, dofs in CLIP_JOINTS]
+            z = STANDING_ROOT_HEIGHT * factor
+        orientation = p.multiplyTransforms([0, 0, 0], p.getQuaternionFromEuler([0, 0, yaw]), [0, 0, 0], Y_UP_TO_Z_UP)[1]
+        self.client.resetBasePositionAndOrientation(self.uid, [x, y, z], orientation)
+        self.client.resetJointStatesMultiDof(self.uid, [j for j, _ in CLIP_JOINTS], joint_values)
+
+
+class CapsuleBody:
+    """A capsule with a 'nose' block at head height that shows which way the person faces."""
+    kind = "capsule"
+    RADIUS = 0.22
+
+    def __init__(self, client, style: dict):
+        self.client = client
+        self.height = style["height"]
+        length = self.height - 2 * self.RADIUS
+        body_col = client.createCollisionShape(p.GEOM_CAPSULE, radius=self.RADIUS, height=length)
+        body_vis = client.createVisualShape(p.GEOM_CAPSULE, radius=self.RADIUS, length=length)
+        nose_half = [0.06, 0.05, 0.04]
+        nose_col = client.createCollisionShape(p.GEOM_BOX, halfExtents=nose_half)
+        nose_vis = client.createVisualShape(p.GEOM_BOX, halfExtents=nose_half)
+        self.uid = client.createMultiBody(
+            baseMass=0, baseCollisionShapeIndex=body_col, baseVisualShapeIndex=body_vis,
+            basePosition=[0, 0, -10],
+            linkMasses=[0], linkCollisionShapeIndices=[nose_col], linkVisualShapeIndices=[nose_vis],
+            linkPositions=[[self.RADIUS, 0, self.height / 2 - 0.15]], linkOrientations=[[0, 0, 0, 1]],
+            linkInertialFramePositions=[[0, 0, 0]], linkInertialFrameOrientations=[[0, 0, 0, 1]],
+            linkParentIndices=[0], linkJointTypes=[p.JOINT_FIXED], linkJointAxis=[[0, 0, 1]])
+        self.apply_style(style)
+
+    def apply_style(self, style: dict) -> None:
+        self.client.changeVisualShape(self.uid, -1, rgbaColor=[*style["shirt"], 1.0])
+        self.client.changeVisualShape(self.uid, 0, rgbaColor=[*style["skin"], 1.0])
+
+    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool) -> None:
+        self.client.resetBasePositionAndOrientation(
+            self.uid, [x, y, self.height / 2], p.getQuaternionFromEuler([0, 0, yaw]))
+
+
+BODY_TYPES = {"humanoid": HumanoidBody, "capsule": CapsuleBody}

@@ -1,0 +1,86 @@
+"""The robot's camera: pinhole intrinsics and its mount, in the conventions of `info["camera"]`."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    width: int = 320
+    height: int = 240
+    hfov_deg: float = 80.0     # close to CODa cam0's horizontal field of view
+    height_m: float = 1.1      # lens height above the ground
+    forward_m: float = 0.15    # lens ahead of the robot centre
+    pitch_deg: float = -3.0    # negative looks down
+    near: float = 0.1
+    far: float = 40.0
+
+    def __post_init__(self):
+        if self.width < 16 or self.height < 16:
+            raise ValueError(f"camera resolution {self.width}x{self.height} is too small (>= 16x16)")
+        if not 10.0 <= self.hfov_deg <= 170.0:
+            raise ValueError(f"camera hfov_deg={self.hfov_deg} must be in [10, 170]")
+
+    @property
+    def fx(self) -> float:
+        return (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
+
+    @property
+    def vfov_deg(self) -> float:
+        return math.degrees(2.0 * math.atan((self.height / 2.0) / self.fx))
+
+    @property
+    def K(self) -> np.ndarray:
+        """Square pixels; pixel i spans [i, i+1), so the optical axis hits (W/2, H/2)."""
+        return np.array([[self.fx, 0.0, self.width / 2.0], [0.0, self.fx, self.height / 2.0], [0.0, 0.0, 1.0]])
+
+    @property
+    def T_robot_camera(self) -> np.ndarray:
+        """Camera pose in the robot frame, OpenCV axes (x right, y down, z forward)."""
+        p = math.radians(self.pitch_deg)
+        z = np.array([math.cos(p), 0.0, math.sin(p)])
+        x = np.array([0.0, -1.0, 0.0])
+        y = np.cross(z, x)
+        T = np.eye(4)
+        T[:3, :3] = np.column_stack([x, y, z])
+        T[:3, 3] = [self.forward_m, 0.0, self.height_m]
+        return T
+
+
+def robot_pose_matrix(x: float, y: float, yaw: float) -> np.ndarray:
+    T = np.eye(4)
+    c, s = math.cos(yaw), math.sin(yaw)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = [x, y]
+    return T
+
+
+def view_matrix(T_world_camera: np.ndarray) -> list[float]:
+    """OpenGL view matrix (column-major, as PyBullet wants) for an OpenCV-axes camera pose."""
+    # OpenGL camera looks down -z with y up: flip the OpenCV y and z axes
+    T_gl = T_world_camera @ np.diag([1.0, -1.0, -1.0, 1.0])
+    return np.linalg.inv(T_gl).T.reshape(-1).tolist()
+
+
+def projection_matrix(cam: CameraConfig) -> list[float]:
+    """OpenGL projection (column-major) whose pixels match `cam.K` exactly."""
+    n, f = cam.near, cam.far
+    P = np.zeros((4, 4))
+    P[0, 0] = 2.0 * cam.fx / cam.width
+    P[1, 1] = 2.0 * cam.fx / cam.height
+    P[2, 2] = -(f + n) / (f - n)
+    P[2, 3] = -2.0 * f * n / (f - n)
+    P[3, 2] = -1.0
+    return P.T.reshape(-1).tolist()
+
+
+def project(points_world: np.ndarray, T_world_camera: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points (N, 3) -> pixels (N, 2) and depth along the optical axis (N,)."""
+    T_cw = np.linalg.inv(T_world_camera)
+    pc = np.asarray(points_world, float) @ T_cw[:3, :3].T + T_cw[:3, 3]
+    depth = pc[:, 2]
+    uv = (pc @ K.T)[:, :2] / np.where(np.abs(depth) < 1e-9, 1e-9, depth)[:, None]
+    return uv, depth

@@ -1,0 +1,168 @@
+"""`AutoSpatial/SocialNav-v0`: a robot among social-force pedestrians, seen by its PyBullet camera.
+
+Observation: {"image": (H, W, 3) uint8, "goal": goal in the robot frame, "velocity": (v, omega)}.
+Action: (v, omega) within the robot's limits. The ground truth of every frame is in `info`
+(see docs/ARCHITECTURE.md). Reward (for RL users; the testbed scores episodes with `eval`):
+progress towards the goal in metres, +10 on reaching it, -10 on a collision.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .camera import CameraConfig, robot_pose_matrix
+from .crowd import Crowd
+from .geometry import point_segment_distance, vectors_to_robot, world_to_robot
+from .renderer import WorldRenderer
+from .robot import Robot
+from .scene import SceneSpec, load_scene, sample_scene
+
+FACING_MIN_SPEED = 0.1  # m/s; slower pedestrians keep their last facing
+
+
+class SocialNavEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
+
+    def __init__(self, scene: str | SceneSpec = "crossing", render_mode: str | None = None, *,
+                 width: int = 320, height: int = 240, hfov_deg: float = 80.0, camera_height: float = 1.1,
+                 camera_pitch_deg: float = -3.0, renderer: str = "auto", camera: bool = True,
+                 react_to_robot: bool | None = None, body: str | None = None, time_limit: float | None = None):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        spec = scene if isinstance(scene, SceneSpec) else load_scene(scene)
+        overrides = {"react_to_robot": react_to_robot, "body": body, "time_limit": time_limit}
+        self.spec = spec.__class__(**{**spec.__dict__, **{k: v for k, v in overrides.items() if v is not None}})
+        if self.spec.body not in ("humanoid", "capsule"):
+            raise ValueError(f"body must be 'humanoid' or 'capsule', got {self.spec.body!r}")
+        self.render_mode = render_mode
+        self.dt = self.spec.dt
+        self.camera = CameraConfig(width=width, height=height, hfov_deg=hfov_deg, height_m=camera_height,
+                                   pitch_deg=camera_pitch_deg)
+        self.camera_enabled = camera
+        self.world = WorldRenderer(self.camera, renderer) if camera else None
+        r = self.spec.robot
+        self.action_space = spaces.Box(np.array([0.0, -r.max_angular_speed], np.float32),
+                                       np.array([r.max_speed, r.max_angular_speed], np.float32), dtype=np.float32)
+        self.observation_space = spaces.Dict({
+            "image": spaces.Box(0, 255, (height, width, 3), np.uint8),
+            "goal": spaces.Box(-np.inf, np.inf, (2,), np.float32),
+            "velocity": spaces.Box(np.array([0.0, -np.inf], np.float32), np.array([np.inf, np.inf], np.float32),
+                                   dtype=np.float32),
+        })
+        self._black = np.zeros((height, width, 3), np.uint8)
+        self._image = self._black
+        self._segments = self.spec.obstacle_segments
+        self._episode = 0
+
+    # ---------------------------------------------------------------- gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        instance = sample_scene(self.spec, rng)
+        self.robot = Robot(self.spec.robot, *instance.robot_start, instance.robot_yaw)
+        self.goal = instance.robot_goal
+        self.crowd = Crowd(instance, self.dt, rng)
+        heading = self.crowd.goals - self.crowd.positions
+        self.facing = np.arctan2(heading[:, 1], heading[:, 0])
+        if self.world:
+            self.world.build(self.spec, self.crowd.n, rng)
+        self.t, self.steps = 0.0, 0
+        self._episode += 1
+        self.episode_id = f"{self.spec.name}-s{seed if seed is not None else 'x'}-e{self._episode}"
+        events = {"collision": False, "collisions": [], "goal_reached": False, "timeout": False}
+        return self._observe(events)
+
+    def step(self, action):
+        action = np.asarray(action, np.float64).reshape(-1)
+        if action.shape != (2,) or not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be two finite numbers (v, omega), got {action.tolist()}")
+        before = np.linalg.norm(self.goal - self.robot.xy)
+        self.robot.step(action, self.dt)
+        with np.errstate(divide="ignore", invalid="ignore"):  # the library divides by zero speeds
+            arrivals = self.crowd.step(self.robot.xy, self.robot.velocity)
+        if self.world:
+            for arrival in arrivals:
+                if arrival.new_id is not None:
+                    self.world.restyle(arrival.index, self.np_random)
+        speeds = np.linalg.norm(self.crowd.velocities, axis=1)
+        moving = speeds > FACING_MIN_SPEED
+        self.facing = np.where(moving, np.arctan2(self.crowd.velocities[:, 1], self.crowd.velocities[:, 0]),
+                               self.facing)
+        self.t += self.dt
+        self.steps += 1
+
+        collisions = self._collisions()
+        goal_reached = bool(np.linalg.norm(self.goal - self.robot.xy) <= self.spec.robot.goal_tolerance)
+        terminated = bool(collisions) or goal_reached
+        truncated = not terminated and self.t >= self.spec.time_limit - 1e-9
+        events = {"collision": bool(collisions), "collisions": collisions, "goal_reached": goal_reached,
+                  "timeout": truncated}
+        reward = float(before - np.linalg.norm(self.goal - self.robot.xy)) + 10.0 * goal_reached - 10.0 * bool(collisions)
+        obs, info = self._observe(events)
+        return obs, reward, terminated, truncated, info
+
+    def render(self):
+        return self._image.copy() if self.render_mode == "rgb_array" else None
+
+    def close(self):
+        if self.world:
+            self.world.close()
+            self.world = None
+
+    # ---------------------------------------------------------------- internals
+    def _collisions(self) -> list:
+        r = self.spec.robot.radius
+        d = np.linalg.norm(self.crowd.positions - self.robot.xy, axis=1) - r - self.crowd.radius
+        hits: list = [int(i) for i in self.crowd.ids[d < 0]]
+        if len(self._segments) and point_segment_distance(self.robot.xy, self._segments).min() - r < 0:
+            hits.append("wall")
+        return hits
+
+    def camera_pose(self) -> np.ndarray:
+        return robot_pose_matrix(self.robot.x, self.robot.y, self.robot.yaw) @ self.camera.T_robot_camera
+
+    def _observe(self, events: dict) -> tuple[dict, dict]:
+        crowd, robot = self.crowd, self.robot
+        T_wc = self.camera_pose()
+        n = crowd.n
+        boxes: list = [None] * n
+        visible = np.zeros(n)
+        if self.world:
+            moving = np.linalg.norm(crowd.velocities, axis=1) > FACING_MIN_SPEED
+            self.world.set_pedestrians(crowd.positions, self.facing, crowd.walked, moving)
+            self._image, mask = self.world.render(T_wc)
+            boxes = self.world.boxes(mask)
+            visible = self.world.visible_fractions(T_wc, crowd.positions, crowd.radius)
+        pos_r = world_to_robot(crowd.positions, robot.xy, robot.yaw)
+        vel_r = vectors_to_robot(crowd.velocities, robot.yaw)
+        pedestrians = [{
+            "id": int(crowd.ids[i]), "position": pos_r[i].tolist(), "velocity": vel_r[i].tolist(),
+            "bbox": boxes[i], "visible_fraction": float(visible[i]), "group": crowd.groups[i],
+            "radius": crowd.radius, "world_position": crowd.positions[i].tolist(),
+            "world_velocity": crowd.velocities[i].tolist(),
+        } for i in range(n)]
+        cam = self.camera
+        info: dict[str, Any] = {
+            "t": round(self.t, 9), "step": self.steps, "dt": self.dt, "scene": self.spec.name,
+            "episode_id": self.episode_id,
+            "pedestrians": pedestrians,
+            "camera": {"K": cam.K.tolist(), "width": cam.width, "height": cam.height,
+                       "T_robot_camera": cam.T_robot_camera.tolist(), "T_world_camera": T_wc.tolist()},
+            "robot": {"x": robot.x, "y": robot.y, "yaw": robot.yaw, "v": robot.v, "omega": robot.omega,
+                      "radius": self.spec.robot.radius, "goal": self.goal.tolist(),
+                      "goal_tolerance": self.spec.robot.goal_tolerance,
+                      "max_speed": self.spec.robot.max_speed, "max_angular_speed": self.spec.robot.max_angular_speed,
+                      "max_accel": self.spec.robot.max_accel, "max_angular_accel": self.spec.robot.max_angular_accel},
+            "walls": self._segments.tolist(),
+            "events": events,
+            "time_limit": self.spec.time_limit,
+        }
+        goal_r = world_to_robot(self.goal[None], robot.xy, robot.yaw)[0]
+        obs = {"image": self._image if self.world else self._black,
+               "goal": goal_r.astype(np.float32),
+               "velocity": np.array([robot.v, robot.omega], np.float32)}
+        return obs, info
+

@@ -1,0 +1,157 @@
+"""The PyBullet world seen by the robot's camera: ground, walls, props, pedestrians.
+
+One `BulletClient` in DIRECT mode per environment. The tiny (CPU) renderer by default; the EGL
+plugin when asked for, or on `auto` where a GPU device node exists.
+"""
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+
+import numpy as np
+
+from . import _pybullet  # noqa: F401  (imported quietly first)
+import pybullet as p
+import pybullet_data
+from pybullet_utils import bullet_client
+
+from .bodies import BODY_TYPES, random_style
+from .quiet import quiet_native_output
+from .camera import CameraConfig, project, projection_matrix, view_matrix
+from .scene import SceneSpec
+
+WALL_COLOR = (0.78, 0.74, 0.68, 1.0)
+PROP_COLOR = (0.45, 0.33, 0.22, 1.0)
+# where the visibility rays aim on a body: fractions of the height x fractions of the radius sideways
+RAY_HEIGHTS = np.array([0.08, 0.25, 0.42, 0.58, 0.75, 0.92])
+RAY_SIDES = np.array([-0.6, 0.0, 0.6])
+
+
+def egl_available() -> bool:
+    return importlib.util.find_spec("eglRenderer") is not None
+
+
+def choose_renderer(name: str) -> str:
+    if name not in ("auto", "tiny", "egl"):
+        raise ValueError(f"renderer must be 'auto', 'tiny' or 'egl', got {name!r}")
+    if name == "auto":
+        return "egl" if egl_available() and os.path.exists("/dev/nvidiactl") else "tiny"
+    if name == "egl" and not egl_available():
+        raise RuntimeError("renderer='egl' asked for, but the eglRenderer plugin is not installed")
+    return name
+
+
+class WorldRenderer:
+    def __init__(self, camera: CameraConfig, renderer: str = "auto"):
+        self.camera = camera
+        self.renderer = choose_renderer(renderer)
+        with quiet_native_output():  # the native library greets on stdout
+            self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
+        self.client.setAdditionalSearchPath(pybullet_data.getDataPath())
+        if self.renderer == "egl":
+            plugin = importlib.util.find_spec("eglRenderer").origin
+            self.client.loadPlugin(plugin, "_eglRendererPlugin")
+        self._projection = projection_matrix(camera)
+        self.bodies: list = []
+        self._lut = np.full(1, -1)
+
+    def close(self) -> None:
+        try:
+            self.client.disconnect()
+        except p.error:  # already disconnected
+            pass
+
+    # ---------------------------------------------------------------- building
+    def build(self, spec: SceneSpec, n_pedestrians: int, rng: np.random.Generator) -> None:
+        c = self.client
+        c.resetSimulation()
+        with quiet_native_output():
+            c.loadURDF("plane.urdf", useFixedBase=True)
+        for (x0, y0, x1, y1), h, t in zip(spec.walls, spec.wall_heights, spec.wall_thickness):
+            length = math.hypot(x1 - x0, y1 - y0)
+            self._box(((x0 + x1) / 2, (y0 + y1) / 2), (length + t, t, h), math.atan2(y1 - y0, x1 - x0), WALL_COLOR)
+        for prop in spec.props:
+            self._box(prop["center"], prop["size"], math.radians(prop["yaw_deg"]), PROP_COLOR)
+        body_type = BODY_TYPES[spec.body]
+        self.bodies = [body_type(c, random_style(rng)) for _ in range(n_pedestrians)]
+        ids = [b.uid for b in self.bodies]
+        self._lut = np.full(max(ids, default=0) + 2, -1)
+        self._lut[np.array(ids, int) + 1] = np.arange(len(ids))  # segmentation value + 1 -> pedestrian index
+
+    def _box(self, center, size, yaw, color) -> int:
+        half = [size[0] / 2, size[1] / 2, size[2] / 2]
+        col = self.client.createCollisionShape(p.GEOM_BOX, halfExtents=half)
+        vis = self.client.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=color)
+        return self.client.createMultiBody(0, col, vis, [center[0], center[1], half[2]],
+                                           p.getQuaternionFromEuler([0, 0, yaw]))
+
+    def restyle(self, index: int, rng: np.random.Generator) -> None:
+        """A replaced pedestrian is a new person: new clothes."""
+        self.bodies[index].apply_style(random_style(rng))
+
+    # ---------------------------------------------------------------- per step
+    def set_pedestrians(self, positions: np.ndarray, yaws: np.ndarray, walked: np.ndarray, moving: np.ndarray) -> None:
+        for body, (x, y), yaw, w, m in zip(self.bodies, positions, yaws, walked, moving):
+            body.set_pose(float(x), float(y), float(yaw), float(w), bool(m))
+
+    def render(self, T_world_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """RGB image (H, W, 3) uint8 and the segmentation mask (H, W) of pedestrian indices (-1: none)."""
+        cam = self.camera
+        renderer = p.ER_BULLET_HARDWARE_OPENGL if self.renderer == "egl" else p.ER_TINY_RENDERER
+        _, _, rgba, _, seg = self.client.getCameraImage(
+            cam.width, cam.height, view_matrix(T_world_camera), self._projection, renderer=renderer,
+            flags=p.ER_NO_SEGMENTATION_MASK if not self.bodies else 0)
+        rgb = np.ascontiguousarray(np.asarray(rgba, np.uint8).reshape(cam.height, cam.width, 4)[:, :, :3])
+        if not self.bodies:
+            return rgb, np.full((cam.height, cam.width), -1, np.int32)
+        seg = np.asarray(seg, np.int64).reshape(cam.height, cam.width)
+        seg = np.where(seg < 0, -1, seg)
+        return rgb, self._lut[np.clip(seg + 1, 0, len(self._lut) - 1)]
+
+    def boxes(self, mask: np.ndarray) -> list[list[int] | None]:
+        """Visible 2-D box [x0, y0, x1, y1] (x1, y1 exclusive) of each pedestrian, None when unseen."""
+        out: list[list[int] | None] = [None] * len(self.bodies)
+        cols = np.flatnonzero((mask >= 0).any(axis=0))
+        if not len(cols):
+            return out
+        c0, c1 = cols[0], cols[-1] + 1
+        sub = mask[:, c0:c1]  # only the columns where someone is visible
+        for k in np.unique(sub[sub >= 0]):
+            hit = sub == k
+            rows = np.flatnonzero(hit.any(axis=1))
+            xs = np.flatnonzero(hit.any(axis=0))
+            out[k] = [int(c0 + xs[0]), int(rows[0]), int(c0 + xs[-1] + 1), int(rows[-1] + 1)]
+        return out
+
+    def visible_fractions(self, T_world_camera: np.ndarray, positions: np.ndarray, radius: float) -> np.ndarray:
+        """Fraction of sample points on each body that are in view and not hidden by anything else.
+
+        Rays go from the lens to points spread over the body; a point counts as seen when the ray
+        reaches it, or first hits this same pedestrian.
+        """
+        n = len(self.bodies)
+        if n == 0:
+            return np.zeros(0)
+        cam = self.camera
+        eye = T_world_camera[:3, 3]
+        heights = np.array([b.height for b in self.bodies])
+        to_ped = positions - eye[:2]
+        side = np.stack([-to_ped[:, 1], to_ped[:, 0]], axis=1) / np.maximum(np.linalg.norm(to_ped, axis=1), 1e-9)[:, None]
+        lateral = positions[:, None, :] + side[:, None, :] * (RAY_SIDES * radius)[None, :, None]  # (n, S, 2)
+        z = heights[:, None] * RAY_HEIGHTS[None, :]  # (n, H)
+        pts = np.concatenate([
+            np.broadcast_to(lateral[:, None, :, :], (n, len(RAY_HEIGHTS), len(RAY_SIDES), 2)),
+            np.broadcast_to(z[:, :, None, None], (n, len(RAY_HEIGHTS), len(RAY_SIDES), 1))], axis=3).reshape(-1, 3)
+        uv, depth = project(pts, T_world_camera, cam.K)
+        in_view = (depth > cam.near) & (depth < cam.far) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) \
+            & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        owner = np.repeat(np.arange(n), len(RAY_HEIGHTS) * len(RAY_SIDES))
+        seen = np.zeros(len(pts), bool)
+        idx = np.flatnonzero(in_view)
+        if len(idx):
+            hits = self.client.rayTestBatch([eye.tolist()] * len(idx), pts[idx].tolist())
+            uids = np.array([b.uid for b in self.bodies])
+            for j, hit in zip(idx, hits):
+                seen[j] = hit[0] < 0 or hit[0] == uids[owner[j]] or hit[2] > 0.999
+        return seen.reshape(n, -1).mean(axis=1)

@@ -1,0 +1,317 @@
+"""Scene files: TOML under `scenes/`, validated on load, randomised from a seed.
+
+The format is documented in `scenes/README.md`. Every error names the file and the field.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .geometry import box_segments, point_segment_distance
+
+SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
+
+
+class SceneError(ValueError):
+    """A scene file that cannot be used; the message names the file and the field."""
+
+
+# ---------------------------------------------------------------- schema
+# field -> (python types accepted, default or REQUIRED, check(value) -> error text or None)
+REQUIRED = object()
+
+
+def _positive(v):
+    return None if v > 0 else "must be > 0"
+
+
+def _non_negative(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+def _point(v):
+    if len(v) != 2 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
+        return "must be [x, y] with two finite numbers"
+    return None
+
+
+def _range(v):
+    if len(v) != 2 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
+        return "must be [low, high] with two finite numbers"
+    return None if v[0] <= v[1] else "low must be <= high"
+
+
+def _region(v):
+    if len(v) != 2 or any(_range(r) for r in v if isinstance(r, list)) or not all(isinstance(r, list) for r in v):
+        return "must be [[x_low, x_high], [y_low, y_high]] with low <= high"
+    return None
+
+
+def _segment(v):
+    if len(v) != 4 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
+        return "must be [x0, y0, x1, y1] with four finite numbers"
+    return None if (v[0], v[1]) != (v[2], v[3]) else "has zero length"
+
+
+def _one_of(*choices):
+    return lambda v: None if v in choices else f"must be one of {', '.join(map(repr, choices))}"
+
+
+NUM = (int, float)
+SCENE_FIELDS = {
+    "name": (str, REQUIRED, None),
+    "description": (str, "", None),
+    "time_limit": (NUM, 40.0, _positive),
+    "dt": (NUM, 0.2, lambda v: None if 0.01 <= v <= 1.0 else "must be in [0.01, 1.0] s"),
+    "robot": (dict, REQUIRED, None),
+    "pedestrians": (dict, REQUIRED, None),
+    "walls": (list, [], None),
+    "props": (list, [], None),
+}
+ROBOT_FIELDS = {
+    "start": (list, REQUIRED, _point),
+    "yaw_deg": (NUM, 0.0, None),
+    "goal": (list, REQUIRED, _point),
+    "jitter": (NUM, 0.0, _non_negative),
+    "yaw_jitter_deg": (NUM, 0.0, _non_negative),
+    "radius": (NUM, 0.3, _positive),
+    "max_speed": (NUM, 1.2, _positive),
+    "max_angular_speed": (NUM, 1.5, _positive),
+    "max_accel": (NUM, 1.5, _positive),
+    "max_angular_accel": (NUM, 4.0, _positive),
+    "goal_tolerance": (NUM, 0.5, _positive),
+}
+PEDESTRIAN_FIELDS = {
+    "body": (str, "humanoid", _one_of("humanoid", "capsule")),
+    "react_to_robot": (bool, True, None),
+    "on_goal": (str, "new_goal", _one_of("new_goal", "replace", "stop")),
+    "radius": (NUM, 0.3, _positive),
+    "flow": (list, REQUIRED, lambda v: None if v else "needs at least one [[pedestrians.flow]]"),
+}
+FLOW_FIELDS = {
+    "count": (int, REQUIRED, lambda v: None if 1 <= v <= 200 else "must be in [1, 200]"),
+    "start": (list, REQUIRED, _region),
+    "goal": (list, None, _region),
+    "speed": (list, [1.0, 1.4], lambda v: _range(v) or (None if v[0] > 0 else "speeds must be > 0")),
+    "group": (bool, False, None),
+    "standing": (bool, False, None),
+}
+WALL_FIELDS = {"segment": (list, REQUIRED, _segment), "height": (NUM, 2.0, _positive), "thickness": (NUM, 0.1, _positive)}
+PROP_FIELDS = {
+    "kind": (str, "box", _one_of("box")),
+    "center": (list, REQUIRED, _point),
+    "size": (list, REQUIRED, lambda v: None if len(v) == 3 and all(isinstance(x, NUM) and x > 0 for x in v) else "must be [length, width, height] > 0"),
+    "yaw_deg": (NUM, 0.0, None),
+}
+
+
+def _read_table(data: Any, fields: dict, where: str, source: str) -> dict:
+    """Check one TOML table against `fields`; return it with defaults filled in."""
+    if not isinstance(data, dict):
+        raise SceneError(f"{source}: [{where}] must be a table")
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise SceneError(f"{source}: unknown field '{where + '.' if where else ''}{unknown[0]}' (known: {', '.join(fields)})")
+    out = {}
+    for key, (types, default, check) in fields.items():
+        name = f"{where}.{key}" if where else key
+        if key not in data:
+            if default is REQUIRED:
+                raise SceneError(f"{source}: missing field '{name}'")
+            out[key] = default
+            continue
+        value = data[key]
+        wrong_bool = isinstance(value, bool) and bool not in (types if isinstance(types, tuple) else (types,))
+        if not isinstance(value, types) or wrong_bool:
+            expected = types.__name__ if isinstance(types, type) else " or ".join(t.__name__ for t in types)
+            raise SceneError(f"{source}: field '{name}' must be {expected}, got {type(value).__name__} {value!r}")
+        problem = check(value) if check else None
+        if problem:
+            raise SceneError(f"{source}: field '{name}' {problem} (got {value!r})")
+        out[key] = value
+    return out
+
+
+# ---------------------------------------------------------------- spec
+@dataclass(frozen=True)
+class RobotSpec:
+    start: tuple[float, float]
+    yaw_deg: float
+    goal: tuple[float, float]
+    jitter: float
+    yaw_jitter_deg: float
+    radius: float
+    max_speed: float
+    max_angular_speed: float
+    max_accel: float
+    max_angular_accel: float
+    goal_tolerance: float
+
+
+@dataclass(frozen=True)
+class FlowSpec:
+    count: int
+    start: tuple[tuple[float, float], tuple[float, float]]
+    goal: tuple[tuple[float, float], tuple[float, float]] | None
+    speed: tuple[float, float]
+    group: bool
+    standing: bool
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    name: str
+    description: str
+    time_limit: float
+    dt: float
+    robot: RobotSpec
+    body: str
+    react_to_robot: bool
+    on_goal: str
+    pedestrian_radius: float
+    flows: tuple[FlowSpec, ...]
+    walls: tuple[tuple[float, float, float, float], ...]
+    wall_heights: tuple[float, ...]
+    wall_thickness: tuple[float, ...]
+    props: tuple[dict, ...]
+    source: str = ""
+
+    @property
+    def obstacle_segments(self) -> np.ndarray:
+        """Walls and prop edges as (M, 4) segments: the one geometry used by forces, collisions, rendering."""
+        segs = [np.asarray(self.walls, float).reshape(-1, 4)]
+        for prop in self.props:
+            segs.append(box_segments(prop["center"], prop["size"][:2], math.radians(prop["yaw_deg"])))
+        return np.vstack(segs)
+
+
+def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
+    """Validate the parsed TOML of one scene."""
+    top = _read_table(data, SCENE_FIELDS, "", source)
+    robot = _read_table(top["robot"], ROBOT_FIELDS, "robot", source)
+    peds = _read_table(top["pedestrians"], PEDESTRIAN_FIELDS, "pedestrians", source)
+    flows = []
+    for i, flow in enumerate(peds["flow"]):
+        f = _read_table(flow, FLOW_FIELDS, f"pedestrians.flow[{i}]", source)
+        if f["goal"] is None and not f["standing"]:
+            raise SceneError(f"{source}: missing field 'pedestrians.flow[{i}].goal' (only standing flows may omit it)")
+        flows.append(FlowSpec(
+            count=f["count"], start=tuple(map(tuple, f["start"])),
+            goal=tuple(map(tuple, f["goal"])) if f["goal"] else None,
+            speed=tuple(f["speed"]), group=f["group"], standing=f["standing"]))
+    walls = [_read_table(w, WALL_FIELDS, f"walls[{i}]", source) for i, w in enumerate(top["walls"])]
+    props = [_read_table(p, PROP_FIELDS, f"props[{i}]", source) for i, p in enumerate(top["props"])]
+    if math.dist(robot["start"], robot["goal"]) <= robot["goal_tolerance"]:
+        raise SceneError(f"{source}: field 'robot.goal' lies within goal_tolerance of 'robot.start'")
+    return SceneSpec(
+        name=top["name"], description=top["description"], time_limit=float(top["time_limit"]), dt=float(top["dt"]),
+        robot=RobotSpec(**{k: (tuple(map(float, v)) if isinstance(v, list) else float(v)) for k, v in robot.items()}),
+        body=peds["body"], react_to_robot=peds["react_to_robot"], on_goal=peds["on_goal"],
+        pedestrian_radius=float(peds["radius"]), flows=tuple(flows),
+        walls=tuple(tuple(map(float, w["segment"])) for w in walls),
+        wall_heights=tuple(float(w["height"]) for w in walls),
+        wall_thickness=tuple(float(w["thickness"]) for w in walls),
+        props=tuple(props), source=source)
+
+
+def available_scenes() -> list[str]:
+    return sorted(p.stem for p in SCENES_DIR.glob("*.toml"))
+
+
+def load_scene(name_or_path: str | Path) -> SceneSpec:
+    """Load a shipped scene by name, or any scene file by path."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        path = SCENES_DIR / f"{name_or_path}.toml"
+        if not path.exists():
+            raise SceneError(f"unknown scene '{name_or_path}' (shipped: {', '.join(available_scenes())})")
+    if not path.exists():
+        raise SceneError(f"{path}: scene file not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise SceneError(f"{path}: not valid TOML: {err}") from None
+    return parse_scene(data, str(path))
+
+
+# ---------------------------------------------------------------- sampling
+@dataclass
+class PedestrianStart:
+    position: np.ndarray
+    goal: np.ndarray
+    speed: float          # preferred walking speed, m/s
+    group: int | None
+    flow: int
+    standing: bool
+
+
+@dataclass
+class SceneInstance:
+    """One randomised draw of a scene: where everything starts."""
+    spec: SceneSpec
+    robot_start: np.ndarray
+    robot_yaw: float
+    robot_goal: np.ndarray
+    pedestrians: list[PedestrianStart] = field(default_factory=list)
+
+
+GROUP_SPACING = 0.75  # m between members of a group
+
+
+def _uniform(rng: np.random.Generator, region) -> np.ndarray:
+    (x0, x1), (y0, y1) = region
+    return np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
+
+
+def sample_point(rng: np.random.Generator, region, taken: list[np.ndarray], spec: SceneSpec,
+                 clearance: float, tries: int = 50) -> np.ndarray:
+    """A point in `region` clear of taken points and walls (best effort after `tries`)."""
+    segs = spec.obstacle_segments
+    best, best_gap = None, -np.inf
+    for _ in range(tries):
+        p = _uniform(rng, region)
+        gaps = [np.linalg.norm(p - q) for q in taken]
+        if len(segs):
+            gaps.append(point_segment_distance(p, segs).min() + clearance / 2)
+        gap = min(gaps) if gaps else np.inf
+        if gap >= clearance:
+            return p
+        if gap > best_gap:
+            best, best_gap = p, gap
+    return best
+
+
+def sample_scene(spec: SceneSpec, rng: np.random.Generator) -> SceneInstance:
+    r = spec.robot
+    jitter = np.array([rng.uniform(-r.jitter, r.jitter), rng.uniform(-r.jitter, r.jitter)])
+    start = np.array(r.start) + jitter
+    goal = np.array(r.goal) + np.array([rng.uniform(-r.jitter, r.jitter), rng.uniform(-r.jitter, r.jitter)])
+    yaw = math.radians(r.yaw_deg + rng.uniform(-r.yaw_jitter_deg, r.yaw_jitter_deg))
+    inst = SceneInstance(spec, start, yaw, goal)
+    clearance = 2 * spec.pedestrian_radius + 0.2
+    taken = [start, start + 1.0 * np.array([math.cos(yaw), math.sin(yaw)])]
+    next_group = 0
+    for f_index, flow in enumerate(spec.flows):
+        groups = [flow.count] if flow.group else [1] * flow.count
+        for size in groups:
+            anchor = sample_point(rng, flow.start, taken, spec, clearance + (size - 1) * GROUP_SPACING)
+            goal_anchor = anchor if flow.standing else _uniform(rng, flow.goal)
+            speed = float(rng.uniform(*flow.speed))
+            group = next_group if size > 1 else None
+            next_group += size > 1
+            for k in range(size):
+                # members side by side, perpendicular to the walking direction
+                heading = goal_anchor - anchor
+                if np.linalg.norm(heading) < 1e-6:
+                    heading = np.array([1.0, 0.0])
+                side = np.array([-heading[1], heading[0]]) / np.linalg.norm(heading)
+                offset = side * GROUP_SPACING * (k - (size - 1) / 2)
+                pos = anchor + offset
+                inst.pedestrians.append(PedestrianStart(pos, goal_anchor + offset, speed, group, f_index, flow.standing))
+                taken.append(pos)
+    return inst
