@@ -39,29 +39,37 @@ LINK_PART = {0: "trousers", 1: "shirt", 2: "skin", 3: "trousers", 4: "trousers",
 
 
 @lru_cache(maxsize=1)
-def walk_clip() -> tuple[np.ndarray, list[list[list[float]]], float]:
-    """(root heights per frame, joint targets per frame in PyBullet order, stride per cycle in m)."""
+def walk_clip() -> tuple[np.ndarray, np.ndarray, float]:
+    """Root heights (F,), joint targets (F, J, 4) as xyzw quaternions (revolute angles in [..., 0]),
+    and the stride per gait cycle in metres."""
     frames = np.array(json.loads(WALK_CLIP.read_text())["Frames"], float)
-    targets = []
-    for frame in frames:
-        values, k = [], 8
-        for _, dofs in CLIP_JOINTS:
-            v = frame[k:k + dofs]
-            values.append([v[1], v[2], v[3], v[0]] if dofs == 4 else [v[0]])  # wxyz -> xyzw
-            k += dofs
-        targets.append(values)
+    targets = np.zeros((len(frames), len(CLIP_JOINTS), 4))
+    k = 8  # after [duration, root xyz, root quat]
+    for j, (_, dofs) in enumerate(CLIP_JOINTS):
+        v = frames[:, k:k + dofs]
+        targets[:, j] = v[:, [1, 2, 3, 0]] if dofs == 4 else np.pad(v, ((0, 0), (0, 3)))  # wxyz -> xyzw
+        k += dofs
     stride = float(np.linalg.norm(frames[-1, [1, 3]] - frames[0, [1, 3]]))
     return frames[:, 2], targets, stride
 
 
-def _nlerp(a: list[float], b: list[float], t: float) -> list[float]:
-    if len(a) == 1:
-        return [a[0] + (b[0] - a[0]) * t]
-    qa, qb = np.array(a), np.array(b)
-    if qa @ qb < 0:
-        qb = -qb
-    q = qa + (qb - qa) * t
-    return (q / np.linalg.norm(q)).tolist()
+SPHERICAL = np.array([dofs == 4 for _, dofs in CLIP_JOINTS])
+JOINT_INDICES = [j for j, _ in CLIP_JOINTS]
+STANDING_POSE = [[0.0, 0.0, 0.0, 1.0] if dofs == 4 else [0.0] for _, dofs in CLIP_JOINTS]
+
+
+def clip_pose(phase: float) -> tuple[float, list[list[float]]]:
+    """Root height and joint targets at `phase` in [0, 1) of the gait cycle (normalised lerp)."""
+    heights, targets, _ = walk_clip()
+    x = phase * (len(targets) - 1)
+    i = int(x)
+    t = x - i
+    a, b = targets[i], targets[i + 1]
+    b = np.where(((a * b).sum(axis=1) < 0)[:, None] & SPHERICAL[:, None], -b, b)  # shortest arc
+    q = a + (b - a) * t
+    q[SPHERICAL] /= np.linalg.norm(q[SPHERICAL], axis=1, keepdims=True)
+    values = [row.tolist() if sph else [row[0]] for row, sph in zip(q, SPHERICAL)]
+    return float(heights[i] + (heights[i + 1] - heights[i]) * t), values
 
 
 def random_style(rng: np.random.Generator) -> dict:
@@ -86,20 +94,15 @@ class HumanoidBody:
             self.client.changeVisualShape(self.uid, link, rgbaColor=[*style[part], 1.0])
 
     def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool) -> None:
-        heights, targets, stride = walk_clip()
         factor = self.scale / REFERENCE_SCALE
         if moving:
-            phase = (walked / (stride * factor)) % 1.0 * (len(targets) - 1)
-            i = int(phase)
-            t = phase - i
-            joint_values = [_nlerp(a, b, t) for a, b in zip(targets[i], targets[i + 1])]
-            z = (heights[i] + (heights[i + 1] - heights[i]) * t) * factor
+            z, joint_values = clip_pose((walked / (walk_clip()[2] * factor)) % 1.0)
         else:
-            joint_values = [[0.0, 0.0, 0.0, 1.0] if dofs == 4 else [0.0] for _, dofs in CLIP_JOINTS]
-            z = STANDING_ROOT_HEIGHT * factor
+            z, joint_values = STANDING_ROOT_HEIGHT, STANDING_POSE
+        z *= factor
         orientation = p.multiplyTransforms([0, 0, 0], p.getQuaternionFromEuler([0, 0, yaw]), [0, 0, 0], Y_UP_TO_Z_UP)[1]
         self.client.resetBasePositionAndOrientation(self.uid, [x, y, z], orientation)
-        self.client.resetJointStatesMultiDof(self.uid, [j for j, _ in CLIP_JOINTS], joint_values)
+        self.client.resetJointStatesMultiDof(self.uid, JOINT_INDICES, joint_values)
 
 
 class CapsuleBody:

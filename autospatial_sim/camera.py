@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -32,12 +33,12 @@ class CameraConfig:
     def vfov_deg(self) -> float:
         return math.degrees(2.0 * math.atan((self.height / 2.0) / self.fx))
 
-    @property
+    @cached_property
     def K(self) -> np.ndarray:
         """Square pixels; pixel i spans [i, i+1), so the optical axis hits (W/2, H/2)."""
         return np.array([[self.fx, 0.0, self.width / 2.0], [0.0, self.fx, self.height / 2.0], [0.0, 0.0, 1.0]])
 
-    @property
+    @cached_property
     def T_robot_camera(self) -> np.ndarray:
         """Camera pose in the robot frame, OpenCV axes (x right, y down, z forward)."""
         p = math.radians(self.pitch_deg)

@@ -43,6 +43,27 @@ def import_pysocialforce():
 
 
 ARRIVAL_DISTANCE = 0.5  # pysocialforce stops an agent within 0.5 m of its goal
+ROBOT_REPULSION = 4.0        # m/s^2 at contact
+ROBOT_REPULSION_RANGE = 0.6  # m, decay length of the surface distance
+
+
+class RobotRepulsion:
+    """Extra push away from the robot's surface: pysocialforce sees the robot as just another
+    0.35 m agent, which lets pedestrians brush past it; people give a machine more room."""
+
+    def __init__(self, crowd: "Crowd"):
+        self.crowd = crowd
+
+    def get_force(self) -> np.ndarray:
+        state = self.crowd.sim.peds.state
+        away = state[:-1, 0:2] - state[-1, 0:2]
+        dist = np.sqrt((away * away).sum(axis=1)) + 1e-9
+        gap = np.maximum(dist - self.crowd.radius - self.crowd.robot_radius, 0.0)
+        facing = -(state[:-1, 2:4] * away).sum(axis=1)  # > 0 when walking towards the robot
+        weight = np.where(facing > -0.17 * dist * np.sqrt((state[:-1, 2:4] ** 2).sum(axis=1)), 1.0, 0.5)
+        force = np.zeros((len(state), 2))
+        force[:-1] = away * (weight * ROBOT_REPULSION * np.exp(-gap / ROBOT_REPULSION_RANGE) / dist)[:, None]
+        return force
 
 
 @dataclass
@@ -69,6 +90,7 @@ class Crowd:
         self.standing = np.array([s.standing for s in starts], bool)
         self.outbound = np.ones(n, bool)  # walking from the start region towards the goal region
         self.radius = spec.pedestrian_radius
+        self.robot_radius = spec.robot.radius
         self.walked = np.zeros(n)  # distance walked, drives the gait phase
 
         pos = np.array([s.position for s in starts], float).reshape(-1, 2)
@@ -95,35 +117,33 @@ class Crowd:
         peds.max_speeds = preferred.copy()
         peds.ped_states.clear()  # the library keeps every past state; we keep our own history
         peds.group_states.clear()
+        if self.react_to_robot:
+            self.sim.forces.append(RobotRepulsion(self))
+        self._bind_views()
 
     @property
     def n(self) -> int:
         return len(self.ids)
 
-    def _rows(self) -> np.ndarray:
-        return self.sim.peds.state[: self.n]
-
-    @property
-    def positions(self) -> np.ndarray:
-        return self._rows()[:, 0:2]
-
-    @property
-    def velocities(self) -> np.ndarray:
-        return self._rows()[:, 2:4]
-
-    @property
-    def goals(self) -> np.ndarray:
-        return self._rows()[:, 4:6]
+    def _bind_views(self) -> None:
+        """Views into the library's state array (it updates that array in place every step)."""
+        self._state = self.sim.peds.state
+        rows = self._state[: len(self.ids)]
+        self.positions, self.velocities, self.goals = rows[:, 0:2], rows[:, 2:4], rows[:, 4:6]
 
     def step(self, robot_xy: np.ndarray, robot_velocity: np.ndarray) -> list[Arrival]:
-        state = self.sim.peds.state
+        if self.sim.peds.state is not self._state:
+            self._bind_views()
+        state = self._state
         if self.react_to_robot:
             state[-1, 0:2] = robot_xy
             state[-1, 2:4] = robot_velocity
             state[-1, 4:6] = robot_xy + robot_velocity * 10.0
         before = self.positions.copy()
         self.sim.step_once()
-        state = self.sim.peds.state
+        if self.sim.peds.state is not self._state:
+            self._bind_views()
+            state = self._state
         if self.react_to_robot:  # the robot moves by its own dynamics, not by forces
             state[-1, 0:2] = robot_xy
             state[-1, 2:4] = robot_velocity

@@ -34,16 +34,16 @@ class SocialNavEnv(gym.Env):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         spec = scene if isinstance(scene, SceneSpec) else load_scene(scene)
         overrides = {"react_to_robot": react_to_robot, "body": body, "time_limit": time_limit}
-        self.spec = spec.__class__(**{**spec.__dict__, **{k: v for k, v in overrides.items() if v is not None}})
-        if self.spec.body not in ("humanoid", "capsule"):
-            raise ValueError(f"body must be 'humanoid' or 'capsule', got {self.spec.body!r}")
+        self.scene = spec.__class__(**{**spec.__dict__, **{k: v for k, v in overrides.items() if v is not None}})
+        if self.scene.body not in ("humanoid", "capsule"):
+            raise ValueError(f"body must be 'humanoid' or 'capsule', got {self.scene.body!r}")
         self.render_mode = render_mode
-        self.dt = self.spec.dt
+        self.dt = self.scene.dt
         self.camera = CameraConfig(width=width, height=height, hfov_deg=hfov_deg, height_m=camera_height,
                                    pitch_deg=camera_pitch_deg)
         self.camera_enabled = camera
         self.world = WorldRenderer(self.camera, renderer) if camera else None
-        r = self.spec.robot
+        r = self.scene.robot
         self.action_space = spaces.Box(np.array([0.0, -r.max_angular_speed], np.float32),
                                        np.array([r.max_speed, r.max_angular_speed], np.float32), dtype=np.float32)
         self.observation_space = spaces.Dict({
@@ -52,26 +52,32 @@ class SocialNavEnv(gym.Env):
             "velocity": spaces.Box(np.array([0.0, -np.inf], np.float32), np.array([np.inf, np.inf], np.float32),
                                    dtype=np.float32),
         })
+        self._camera_info = {"K": self.camera.K.tolist(), "width": width, "height": height,
+                             "T_robot_camera": self.camera.T_robot_camera.tolist()}
         self._black = np.zeros((height, width, 3), np.uint8)
         self._image = self._black
-        self._segments = self.spec.obstacle_segments
-        self._episode = 0
+        self._segments = self.scene.obstacle_segments
+        self._seed, self._episode = None, 0
 
     # ---------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         rng = self.np_random
-        instance = sample_scene(self.spec, rng)
-        self.robot = Robot(self.spec.robot, *instance.robot_start, instance.robot_yaw)
+        instance = sample_scene(self.scene, rng)
+        self.robot = Robot(self.scene.robot, *instance.robot_start, instance.robot_yaw)
         self.goal = instance.robot_goal
         self.crowd = Crowd(instance, self.dt, rng)
         heading = self.crowd.goals - self.crowd.positions
         self.facing = np.arctan2(heading[:, 1], heading[:, 0])
         if self.world:
-            self.world.build(self.spec, self.crowd.n, rng)
+            self.world.build(self.scene, self.crowd.n, rng)
         self.t, self.steps = 0.0, 0
-        self._episode += 1
-        self.episode_id = f"{self.spec.name}-s{seed if seed is not None else 'x'}-e{self._episode}"
+        # named by the last explicit seed and the resets since it, so the same seed gives the same id
+        if seed is not None:
+            self._seed, self._episode = seed, 0
+        else:
+            self._episode += 1
+        self.episode_id = f"{self.scene.name}-s{self._seed}-e{self._episode}"
         events = {"collision": False, "collisions": [], "goal_reached": False, "timeout": False}
         return self._observe(events)
 
@@ -95,9 +101,9 @@ class SocialNavEnv(gym.Env):
         self.steps += 1
 
         collisions = self._collisions()
-        goal_reached = bool(np.linalg.norm(self.goal - self.robot.xy) <= self.spec.robot.goal_tolerance)
+        goal_reached = bool(np.linalg.norm(self.goal - self.robot.xy) <= self.scene.robot.goal_tolerance)
         terminated = bool(collisions) or goal_reached
-        truncated = not terminated and self.t >= self.spec.time_limit - 1e-9
+        truncated = not terminated and self.t >= self.scene.time_limit - 1e-9
         events = {"collision": bool(collisions), "collisions": collisions, "goal_reached": goal_reached,
                   "timeout": truncated}
         reward = float(before - np.linalg.norm(self.goal - self.robot.xy)) + 10.0 * goal_reached - 10.0 * bool(collisions)
@@ -114,7 +120,7 @@ class SocialNavEnv(gym.Env):
 
     # ---------------------------------------------------------------- internals
     def _collisions(self) -> list:
-        r = self.spec.robot.radius
+        r = self.scene.robot.radius
         d = np.linalg.norm(self.crowd.positions - self.robot.xy, axis=1) - r - self.crowd.radius
         hits: list = [int(i) for i in self.crowd.ids[d < 0]]
         if len(self._segments) and point_segment_distance(self.robot.xy, self._segments).min() - r < 0:
@@ -144,21 +150,19 @@ class SocialNavEnv(gym.Env):
             "radius": crowd.radius, "world_position": crowd.positions[i].tolist(),
             "world_velocity": crowd.velocities[i].tolist(),
         } for i in range(n)]
-        cam = self.camera
         info: dict[str, Any] = {
-            "t": round(self.t, 9), "step": self.steps, "dt": self.dt, "scene": self.spec.name,
+            "t": round(self.t, 9), "step": self.steps, "dt": self.dt, "scene": self.scene.name,
             "episode_id": self.episode_id,
             "pedestrians": pedestrians,
-            "camera": {"K": cam.K.tolist(), "width": cam.width, "height": cam.height,
-                       "T_robot_camera": cam.T_robot_camera.tolist(), "T_world_camera": T_wc.tolist()},
+            "camera": {**self._camera_info, "T_world_camera": T_wc.tolist()},
             "robot": {"x": robot.x, "y": robot.y, "yaw": robot.yaw, "v": robot.v, "omega": robot.omega,
-                      "radius": self.spec.robot.radius, "goal": self.goal.tolist(),
-                      "goal_tolerance": self.spec.robot.goal_tolerance,
-                      "max_speed": self.spec.robot.max_speed, "max_angular_speed": self.spec.robot.max_angular_speed,
-                      "max_accel": self.spec.robot.max_accel, "max_angular_accel": self.spec.robot.max_angular_accel},
+                      "radius": self.scene.robot.radius, "goal": self.goal.tolist(),
+                      "goal_tolerance": self.scene.robot.goal_tolerance,
+                      "max_speed": self.scene.robot.max_speed, "max_angular_speed": self.scene.robot.max_angular_speed,
+                      "max_accel": self.scene.robot.max_accel, "max_angular_accel": self.scene.robot.max_angular_accel},
             "walls": self._segments.tolist(),
             "events": events,
-            "time_limit": self.spec.time_limit,
+            "time_limit": self.scene.time_limit,
         }
         goal_r = world_to_robot(self.goal[None], robot.xy, robot.yaw)[0]
         obs = {"image": self._image if self.world else self._black,

@@ -54,7 +54,7 @@ class WorldRenderer:
             self.client.loadPlugin(plugin, "_eglRendererPlugin")
         self._projection = projection_matrix(camera)
         self.bodies: list = []
-        self._lut = np.full(1, -1)
+        self._first_uid, self._uids = 0, np.zeros(0, int)
 
     def close(self) -> None:
         try:
@@ -75,9 +75,10 @@ class WorldRenderer:
             self._box(prop["center"], prop["size"], math.radians(prop["yaw_deg"]), PROP_COLOR)
         body_type = BODY_TYPES[spec.body]
         self.bodies = [body_type(c, random_style(rng)) for _ in range(n_pedestrians)]
-        ids = [b.uid for b in self.bodies]
-        self._lut = np.full(max(ids, default=0) + 2, -1)
-        self._lut[np.array(ids, int) + 1] = np.arange(len(ids))  # segmentation value + 1 -> pedestrian index
+        # pedestrians are created last, so their body ids are one contiguous run
+        self._first_uid = self.bodies[0].uid if self.bodies else 0
+        self._uids = np.array([b.uid for b in self.bodies])
+        assert np.array_equal(self._uids, self._first_uid + np.arange(len(self.bodies)))
 
     def _box(self, center, size, yaw, color) -> int:
         half = [size[0] / 2, size[1] / 2, size[2] / 2]
@@ -96,7 +97,7 @@ class WorldRenderer:
             body.set_pose(float(x), float(y), float(yaw), float(w), bool(m))
 
     def render(self, T_world_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """RGB image (H, W, 3) uint8 and the segmentation mask (H, W) of pedestrian indices (-1: none)."""
+        """RGB image (H, W, 3) uint8 and the segmentation mask (H, W): pedestrian index, or < 0 for none."""
         cam = self.camera
         renderer = p.ER_BULLET_HARDWARE_OPENGL if self.renderer == "egl" else p.ER_TINY_RENDERER
         _, _, rgba, _, seg = self.client.getCameraImage(
@@ -105,9 +106,8 @@ class WorldRenderer:
         rgb = np.ascontiguousarray(np.asarray(rgba, np.uint8).reshape(cam.height, cam.width, 4)[:, :, :3])
         if not self.bodies:
             return rgb, np.full((cam.height, cam.width), -1, np.int32)
-        seg = np.asarray(seg, np.int64).reshape(cam.height, cam.width)
-        seg = np.where(seg < 0, -1, seg)
-        return rgb, self._lut[np.clip(seg + 1, 0, len(self._lut) - 1)]
+        seg = np.asarray(seg).reshape(cam.height, cam.width)
+        return rgb, np.where(seg >= self._first_uid, seg - self._first_uid, -1)
 
     def boxes(self, mask: np.ndarray) -> list[list[int] | None]:
         """Visible 2-D box [x0, y0, x1, y1] (x1, y1 exclusive) of each pedestrian, None when unseen."""
@@ -151,7 +151,7 @@ class WorldRenderer:
         idx = np.flatnonzero(in_view)
         if len(idx):
             hits = self.client.rayTestBatch([eye.tolist()] * len(idx), pts[idx].tolist())
-            uids = np.array([b.uid for b in self.bodies])
-            for j, hit in zip(idx, hits):
-                seen[j] = hit[0] < 0 or hit[0] == uids[owner[j]] or hit[2] > 0.999
+            hit_uid = np.array([h[0] for h in hits])
+            reached = np.array([h[2] for h in hits]) > 0.999
+            seen[idx] = (hit_uid < 0) | (hit_uid == self._uids[owner[idx]]) | reached
         return seen.reshape(n, -1).mean(axis=1)

@@ -1,0 +1,219 @@
+"""Generate a spatial VQA dataset from simulated episodes.
+
+Runs EPISODES episodes of each scene, drives the robot with a baseline policy (default: the
+oracle planner), labels a frame every K steps with the AutoSpatial labeler and writes a dataset
+folder: llava.json, labels.jsonl, images/ (camera frames with the colour boxes), manifest.json.
+Pedestrians outside the camera view or less visible than --min-visible are not labelled.
+Every record gets an automatic round 2 (ground-truth groups, the policy's action), marked
+"automatic" in labels.jsonl and counted in the manifest.
+
+Episode i of scene S is reset with a seed derived from --seed, S and i only, and records are
+written in (scene, episode, frame) order, so --workers and --backend never change the output.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+DEFAULT_EVERY = 5
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    scene: str
+    index: int            # episode index within its scene
+    env_seed: int
+    out: str
+    every: int
+    dataset_seed: int
+    image_size: tuple[int, int] | None
+    labeler: dict[str, Any]
+    policy: str
+    max_steps: int | None
+
+    @property
+    def name(self) -> str:
+        return f"{self.scene}-s{self.dataset_seed}-e{self.index}"
+
+
+def episode_seed(seed: int, scene: str, index: int) -> int:
+    """The env seed of episode ``index`` of ``scene``: a function of the three only."""
+    entropy = [int(seed) & 0xFFFFFFFF, zlib.crc32(scene.encode()), int(index)]
+    return int(np.random.SeedSequence(entropy).generate_state(1)[0])
+
+
+def run_episode(task: EpisodeTask) -> tuple[list, dict[str, Any]]:
+    """One episode: simulate, label every ``task.every`` steps, write its images; returns its
+    records (in frame order) and its manifest entry."""
+    from autospatial_sim import make_env
+    from labeler.config import LabelerConfig
+    from labeler.model import SequenceData, frames_from_info
+    from labeler.pipeline import RunReport, records_of_sequence
+    from policy import make_policy
+
+    size = {"width": task.image_size[0], "height": task.image_size[1]} if task.image_size else {}
+    env = make_env(task.scene, **size)
+    policy = make_policy(task.policy)
+    try:
+        observation, info = env.reset(seed=task.env_seed)
+        policy.reset(seed=task.env_seed)
+        frames, outcome = [], "running"
+        while True:
+            output = policy.act(observation, info)
+            (frame,) = frames_from_info([info])
+            frame.label = info["step"] % task.every == 0
+            if frame.label:
+                frame.image = observation["image"].copy()
+                frame.action = output.action.phrase()
+            frames.append(frame)
+            if task.max_steps is not None and info["step"] >= task.max_steps:
+                outcome = "max_steps"
+                break
+            observation, _, terminated, truncated, info = env.step(output.command)
+            if terminated or truncated:
+                events = info["events"]
+                outcome = "collision" if events["collision"] else "goal_reached" if events["goal_reached"] else "timeout"
+                break
+    finally:
+        env.close()
+    sequence = SequenceData(task.name, "simulator", frames)
+    report = RunReport()
+    records = records_of_sequence(sequence, LabelerConfig.from_dict(task.labeler), task.dataset_seed,
+                                  out_dir=Path(task.out), report=report)
+    entry = {"episode": task.name, "scene": task.scene, "env_seed": task.env_seed, "steps": len(frames) - 1,
+             "outcome": outcome, "records": len(records)}
+    return records, entry
+
+
+def _run_local(tasks: list[EpisodeTask], workers: int):
+    if workers == 1:
+        yield from map(run_episode, tasks)
+        return
+    import multiprocessing as mp
+
+    # spawn: no renderer state is ever shared with a forked child
+    with mp.get_context("spawn").Pool(workers) as pool:
+        yield from pool.imap(run_episode, tasks)
+
+
+def _run_ray(tasks: list[EpisodeTask], workers: int):
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("--backend ray needs the 'ray' package (pip install 'ray[default]'); "
+                           "or use --backend local") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = ray.remote(run_episode)
+        refs = [remote.remote(task) for task in tasks]
+        for ref in refs:  # in task order, whatever order they finish in
+            yield ray.get(ref)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def generate_dataset(scenes: list[str] | str, episodes: int, seed: int, out: str | Path, workers: int = 1,
+                     every: int = DEFAULT_EVERY, image_size: tuple[int, int] | None = None,
+                     backend: str = "local", policy: str = "oracle", min_visible: float | None = None,
+                     config: Any = None, max_steps: int | None = None, progress: bool = True) -> Path:
+    """Write a dataset folder from ``episodes`` episodes of each scene; returns ``out``.
+
+    ``config``: a ``labeler.config.LabelerConfig`` (``min_visible`` overrides its field);
+    ``image_size``: (width, height) of the camera; ``max_steps``: cut episodes short."""
+    from tqdm import tqdm
+
+    from autospatial_sim.scene import available_scenes
+    from labeler.config import LabelerConfig
+    from labeler.dataset import DatasetWriter
+
+    scenes = [s.strip() for s in scenes.split(",")] if isinstance(scenes, str) else list(scenes)
+    known = set(available_scenes())
+    unknown = [s for s in scenes if s not in known]
+    if not scenes or unknown:
+        raise ValueError(f"unknown scene(s) {', '.join(unknown) or '(none given)'}; available: {', '.join(sorted(known))}")
+    if episodes < 1 or every < 1 or workers < 1:
+        raise ValueError("episodes, every and workers must be >= 1")
+    if policy.startswith("vlm"):
+        raise ValueError("generate drives the robot with a baseline (oracle, sfm, straight), not a VLM")
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    cfg = config or LabelerConfig()
+    if min_visible is not None:
+        cfg = LabelerConfig.from_dict({**cfg.to_dict(), "min_visible": min_visible})
+    writer = DatasetWriter(out, "simulator", seed, cfg)
+    tasks = [EpisodeTask(scene, i, episode_seed(seed, scene, i), str(writer.out), every, int(seed),
+                         tuple(image_size) if image_size else None, cfg.to_dict(), policy, max_steps)
+             for scene in scenes for i in range(episodes)]
+    runner = _run_ray if backend == "ray" else _run_local
+    entries = []
+    bar = tqdm(total=len(tasks), desc="generate", unit="episode", disable=not progress)
+    for records, entry in runner(tasks, min(workers, len(tasks))):
+        writer.extend(records)
+        entries.append(entry)
+        bar.update(1)
+        bar.set_postfix(records=len(writer.records))
+    bar.close()
+    writer.finish(episodes=entries, frames={"labelled": len(writer.records), "damaged": 0},
+                  configuration={"generate": {"scenes": scenes, "episodes": episodes, "every": every,
+                                              "image_size": list(image_size) if image_size else None,
+                                              "policy": policy, "max_steps": max_steps,
+                                              "round2": f"automatic: ground-truth groups, {policy} action"}})
+    return writer.out
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+        if w < 16 or h < 16:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT (>= 16 px), e.g. 320x240, got {text!r}") from None
+    return w, h
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenes", required=True, help="comma-separated scene names, e.g. crossing,overtaking")
+    parser.add_argument("--episodes", type=int, required=True, help="episodes per scene")
+    parser.add_argument("--seed", type=int, default=0, help="dataset seed: episode seeds and wording (default 0)")
+    parser.add_argument("--out", required=True, help="dataset folder to write (new, or a previous dataset folder)")
+    parser.add_argument("--workers", type=int, default=1, help="parallel episode processes (default 1)")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local",
+                        help="local: multiprocessing; ray: Ray tasks (needs ray installed)")
+    parser.add_argument("--every", type=int, default=DEFAULT_EVERY,
+                        help=f"label a frame every K env steps (default {DEFAULT_EVERY})")
+    parser.add_argument("--image-size", type=_size, metavar="WxH", help="camera image size (default: the env's)")
+    parser.add_argument("--policy", default="oracle", choices=("oracle", "sfm", "straight"),
+                        help="baseline that drives the robot and gives the round-2 action (default oracle)")
+    parser.add_argument("--min-visible", type=float,
+                        help="least visible fraction of a labelled pedestrian (default 0.3)")
+    parser.add_argument("--config", metavar="JSON", help="labeler thresholds (fields of labeler.config.LabelerConfig)")
+    parser.add_argument("--max-steps", type=int, help="cut every episode after this many steps")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def main(args: argparse.Namespace) -> int:
+    from labeler.config import LabelerConfig
+
+    try:
+        config = LabelerConfig.from_json(args.config) if args.config else None
+        out = generate_dataset(args.scenes, args.episodes, args.seed, args.out, workers=args.workers,
+                               every=args.every, image_size=args.image_size, backend=args.backend,
+                               policy=args.policy, min_visible=args.min_visible, config=config,
+                               max_steps=args.max_steps, progress=not args.quiet)
+    except (ValueError, RuntimeError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    import json
+
+    counts = json.loads((out / "manifest.json").read_text())["counts"]
+    print(f"wrote {out}: {counts['records']} records, {counts['pedestrians']} labelled pedestrians")
+    return 0
