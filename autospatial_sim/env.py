@@ -144,12 +144,11 @@ class SocialNavEnv(gym.Env):
             visible = self.world.visible_fractions(T_wc, crowd.positions, crowd.radius)
         pos_r = world_to_robot(crowd.positions, robot.xy, robot.yaw)
         vel_r = vectors_to_robot(crowd.velocities, robot.yaw)
-        pedestrians = [{
-            "id": int(crowd.ids[i]), "position": pos_r[i].tolist(), "velocity": vel_r[i].tolist(),
-            "bbox": boxes[i], "visible_fraction": float(visible[i]), "group": crowd.groups[i],
-            "radius": crowd.radius, "world_position": crowd.positions[i].tolist(),
-            "world_velocity": crowd.velocities[i].tolist(),
-        } for i in range(n)]
+        fields = zip(crowd.ids.tolist(), pos_r.tolist(), vel_r.tolist(), boxes, visible.tolist(), crowd.groups,
+                     crowd.positions.tolist(), crowd.velocities.tolist())
+        pedestrians = [{"id": i, "position": p, "velocity": v, "bbox": b, "visible_fraction": f, "group": g,
+                        "radius": crowd.radius, "world_position": wp, "world_velocity": wv}
+                       for i, p, v, b, f, g, wp, wv in fields]
         info: dict[str, Any] = {
             "t": round(self.t, 9), "step": self.steps, "dt": self.dt, "scene": self.scene.name,
             "episode_id": self.episode_id,
