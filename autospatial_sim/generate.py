@@ -13,6 +13,7 @@ written in (scene, episode, frame) order, so --workers and --backend never chang
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 import zlib
 from dataclasses import dataclass
@@ -22,6 +23,7 @@ from typing import Any
 import numpy as np
 
 DEFAULT_EVERY = 5
+RAY_MISSING = "--backend ray needs the 'ray' package (pip install ray); or use --backend local"
 
 
 @dataclass(frozen=True)
@@ -106,8 +108,7 @@ def _run_ray(tasks: list[EpisodeTask], workers: int):
     try:
         import ray
     except ImportError:
-        raise RuntimeError("--backend ray needs the 'ray' package (pip install 'ray[default]'); "
-                           "or use --backend local") from None
+        raise RuntimeError(RAY_MISSING) from None
     started = not ray.is_initialized()
     if started:
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
@@ -146,6 +147,8 @@ def generate_dataset(scenes: list[str] | str, episodes: int, seed: int, out: str
         raise ValueError("generate drives the robot with a baseline (oracle, sfm, straight), not a VLM")
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if backend == "ray" and importlib.util.find_spec("ray") is None:
+        raise RuntimeError(RAY_MISSING)
     cfg = config or LabelerConfig()
     if min_visible is not None:
         cfg = LabelerConfig.from_dict({**cfg.to_dict(), "min_visible": min_visible})

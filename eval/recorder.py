@@ -1,0 +1,458 @@
+"""Rerun replays of one episode (docs/ARCHITECTURE.md, "Recording").
+
+`EpisodeRecorder` writes one ``.rrd`` file per episode through its own `rerun.RecordingStream`
+(so several episodes can be recorded in one process) and never starts a viewer. Entity layout:
+
+- ``world``: walls (static), ``goal``, ``robot`` (Transform3D) with ``body``, ``heading`` and
+  ``camera`` (Transform3D from ``T_robot_camera`` + Pinhole, OpenCV axes) holding the JPEG
+  ``image`` and the ground-truth ``boxes``; ``pedestrians`` (labelled with id and marking colour),
+  their recent ``trails`` (a fixed window) and the robot's path in bounded ``robot_path/NNN`` pieces;
+- ``policy``: ``prompt``, ``answer`` (markdown), ``image`` (the colour-boxed image the VLM saw),
+  ``action`` and ``log`` (one line per decision);
+- ``plots``: closest surface distance, speed, angular speed, events (collision, near miss), invalid;
+- ``events/log``: collisions, goal and timeout as text.
+
+Timelines: ``step`` (env step) and ``sim_time`` (simulated seconds). The policy's output is logged
+at the step whose observation it read, so the camera image, the VLM's boxed image and its answer
+line up in the viewer.
+"""
+from __future__ import annotations
+
+import math
+import uuid
+from collections import deque
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from eval.metrics import NEAR_MISS_M
+from labeler.grounding import ground_one
+from labeler.marking import color_rgb, select_marked
+
+APP_ID = "autospatial-sim"
+PEDESTRIAN_HEIGHT_M = 1.7
+ROBOT_HEIGHT_M = 0.5
+UNMARKED_RGB = (150, 150, 150)
+GOAL_RGB = (40, 200, 80)
+ROBOT_RGB = (60, 60, 70)
+WALL_RGB = (110, 110, 120)
+PATH_RGB = (40, 40, 40)
+
+_NEVER_S = 365 * 24 * 3600.0
+
+
+def _require(mapping: Mapping[str, Any], key: str, where: str) -> Any:
+    try:
+        return mapping[key]
+    except (KeyError, TypeError):
+        raise ValueError(f"{where} has no {key!r} (see docs/ARCHITECTURE.md, 'The environment')") from None
+
+
+def surface_distance(robot: Mapping[str, Any], ped: Mapping[str, Any]) -> float:
+    """Robot-pedestrian surface distance ``|x_r - x_h| - r_r - r_h`` (SPEC section 6), metres."""
+    px, py = ped["world_position"]
+    centre = math.hypot(float(px) - float(robot["x"]), float(py) - float(robot["y"]))
+    return centre - float(robot["radius"]) - float(ped["radius"])
+
+
+def default_blueprint(center: Sequence[float] = (0.0, 0.0), span: float = 20.0) -> rrb.Blueprint:
+    """Camera, world (from above) and text side by side, time series below."""
+    cx, cy = float(center[0]), float(center[1])
+    eye = rrb.EyeControls3D(
+        position=[cx, cy - 0.35 * span, 1.1 * span],  # steep view from above, south of the scene
+        look_target=[cx, cy, 0.0],
+        eye_up=[0.0, 0.0, 1.0],
+    )
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.Horizontal(
+                rrb.Vertical(
+                    rrb.Spatial2DView(name="Camera + ground truth", origin="world/robot/camera"),
+                    rrb.Spatial2DView(name="Image the policy saw", origin="policy/image"),
+                ),
+                rrb.Spatial3DView(name="World", origin="world", eye_controls=eye),
+                rrb.Vertical(
+                    rrb.Tabs(
+                        rrb.TextDocumentView(name="Answer", origin="policy/answer"),
+                        rrb.TextDocumentView(name="Prompt", origin="policy/prompt"),
+                    ),
+                    rrb.TextLogView(name="Decisions and events", origin="/", contents=["policy/log", "events/log"]),
+                ),
+                column_shares=[1.2, 1.5, 1.0],
+            ),
+            rrb.Horizontal(
+                rrb.TimeSeriesView(name="Distance to closest pedestrian", origin="plots/closest_distance"),
+                rrb.TimeSeriesView(name="Speed", origin="/", contents=["plots/speed", "plots/angular_speed"]),
+                rrb.TimeSeriesView(name="Events", origin="plots/events"),
+            ),
+            row_shares=[3.0, 1.0],
+        ),
+        collapse_panels=False,
+    )
+
+
+class EpisodeRecorder:
+    """Writes one episode to ``path`` (.rrd): call `log_step` after reset and after every step."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        episode_id: str,
+        scene: str | None = None,
+        *,
+        jpeg_quality: int = 80,
+        trail_seconds: float = 3.0,
+        path_piece_steps: int = 100,
+        min_visible: float = 0.3,
+        flush_bytes: int = 4 << 20,
+    ) -> None:
+        self.path = Path(path)
+        if self.path.suffix != ".rrd":
+            raise ValueError(f"recording path must end in .rrd, got {self.path}")
+        if not 1 <= int(jpeg_quality) <= 100:
+            raise ValueError(f"jpeg_quality must be in [1, 100], got {jpeg_quality}")
+        if trail_seconds <= 0 or path_piece_steps < 2:
+            raise ValueError("trail_seconds must be > 0 and path_piece_steps >= 2")
+        self.episode_id = str(episode_id)
+        self.scene = scene
+        self.jpeg_quality = int(jpeg_quality)
+        self.trail_seconds = float(trail_seconds)
+        self.path_piece_steps = int(path_piece_steps)
+        self.min_visible = float(min_visible)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+
+        # A random recording id: two recordings of the same episode opened together must not merge.
+        # Chunks are cut by size only: every flush writes one chunk per entity with a few kB of
+        # schema, so the default 200 ms tick would make the file size depend on the env's speed.
+        batching = rr.ChunkBatcherConfig(flush_tick=_NEVER_S, flush_num_bytes=flush_bytes)
+        self._rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4(), batcher_config=batching)
+        self._rec.save(self.path)
+        self._rec.set_log_time_enabled(False)  # wall-clock time means nothing in a replay
+        self._rec.send_recording_name(self.episode_id)
+        self._rec.send_property("episode", rr.AnyValues(episode_id=self.episode_id, scene=scene or ""))
+
+        self._closed = False
+        self._steps_logged = 0
+        self._last_time: tuple[int, float] | None = None  # (step, t) of the previous log_step
+        self._trails: dict[int, deque[tuple[float, float]]] = {}
+        self._path_pieces: list[list[tuple[float, float]]] = []
+        self._last_camera: tuple[Any, ...] | None = None
+        self._last_goal: tuple[float, float, float] | None = None
+        self._last_prompt: str | None = None
+        self._stats = {
+            "collision_steps": 0,
+            "near_miss_steps": 0,
+            "invalid_actions": 0,
+            "decisions": 0,
+            "min_distance_m": math.inf,
+            "goal_reached": False,
+            "timeout": False,
+        }
+
+    # --- public API -----------------------------------------------------------------------
+
+    def log_step(self, observation: Mapping[str, Any], info: Mapping[str, Any], output: Any = None) -> None:
+        """Log one frame; ``output`` is the PolicyOutput that led to it (None after reset)."""
+        if self._closed:
+            raise RuntimeError(f"recorder for {self.path} is closed")
+        step = int(_require(info, "step", "info"))
+        t = float(_require(info, "t", "info"))
+        robot = _require(info, "robot", "info")
+        peds = _require(info, "pedestrians", "info")
+        image = _rgb_image(_require(observation, "image", "observation"), "observation['image']")
+        camera = _camera_model(info["camera"]) if "camera" in info else None
+
+        if output is not None:
+            # The output was computed from the previous observation: log it there.
+            self._set_time(*(self._last_time or (step, t)))
+            self._log_policy(output)
+        self._set_time(step, t)
+        if self._steps_logged == 0:
+            self._log_static_world(info, robot)
+        marked = {int(ped["id"]): colour for ped, colour in select_marked(peds, min_visible=self.min_visible)}
+        self._log_robot(robot)
+        self._log_pedestrians(peds, marked, float(info.get("dt") or 0.1))
+        if camera is not None:
+            self._log_camera(image, camera, peds, marked)
+        self._log_plots_and_events(robot, peds, info.get("events") or {})
+        self._last_time = (step, t)
+        self._steps_logged += 1
+
+    def close(self) -> dict[str, Any]:
+        """Finish the file (footer included) and return the episode summary."""
+        if not self._closed:
+            summary = self.summary()
+            outcome = {k: v for k, v in summary.items() if k not in ("path", "episode_id", "scene", "bytes")}
+            self._rec.send_property("outcome", rr.AnyValues(**outcome))
+            self._rec.flush()
+            self._rec.disconnect()  # closes the file sink: the .rrd is complete from here on
+            self._closed = True
+        return self.summary()
+
+    def summary(self) -> dict[str, Any]:
+        """What was recorded so far: steps, bytes (after close) and the episode's events."""
+        stats = dict(self._stats)
+        stats["min_distance_m"] = None if math.isinf(stats["min_distance_m"]) else round(stats["min_distance_m"], 4)
+        return {
+            "path": str(self.path),
+            "episode_id": self.episode_id,
+            "scene": self.scene or "",
+            "steps": self._steps_logged,
+            "bytes": self.path.stat().st_size if self._closed else None,
+            **stats,
+        }
+
+    def __enter__(self) -> EpisodeRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- world ----------------------------------------------------------------------------
+
+    def _set_time(self, step: int, t: float) -> None:
+        self._rec.set_time("step", sequence=step)
+        self._rec.set_time("sim_time", duration=t)
+
+    def _log_static_world(self, info: Mapping[str, Any], robot: Mapping[str, Any]) -> None:
+        rec = self._rec
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        walls = [[[w[0], w[1], 0.0], [w[2], w[3], 0.0]] for w in info.get("walls") or []]
+        if walls:
+            rec.log("world/walls", rr.LineStrips3D(walls, radii=0.06, colors=WALL_RGB), static=True)
+        radius = float(robot["radius"])
+        rec.log(
+            "world/robot/body",
+            rr.Cylinders3D(lengths=[ROBOT_HEIGHT_M], radii=[radius], centers=[[0.0, 0.0, ROBOT_HEIGHT_M / 2]],
+                           colors=[ROBOT_RGB], labels=["robot"]),
+            static=True,
+        )
+        rec.log(
+            "world/robot/heading",
+            rr.Arrows3D(origins=[[0.0, 0.0, ROBOT_HEIGHT_M]], vectors=[[radius + 0.5, 0.0, 0.0]], colors=[ROBOT_RGB]),
+            static=True,
+        )
+        series = {"closest_distance": "closest surface distance (m)", "speed": "v (m/s)",
+                  "angular_speed": "omega (rad/s)", "events/collision": "collision",
+                  "events/near_miss": f"near miss (d < {NEAR_MISS_M} m)", "events/invalid": "invalid action"}
+        for name, label in series.items():
+            rec.log(f"plots/{name}", rr.SeriesLines(names=label), static=True)
+        rec.send_blueprint(default_blueprint(*_world_extent(info, robot)))
+
+    def _log_robot(self, robot: Mapping[str, Any]) -> None:
+        x, y, yaw = float(robot["x"]), float(robot["y"]), float(robot["yaw"])
+        self._rec.log("world/robot", rr.Transform3D(
+            translation=[x, y, 0.0], rotation=rr.RotationAxisAngle(axis=[0.0, 0.0, 1.0], radians=yaw)))
+        goal = robot.get("goal")
+        if goal is not None:
+            key = (float(goal[0]), float(goal[1]), float(robot.get("goal_tolerance") or 0.3))
+            if key != self._last_goal:
+                self._rec.log("world/goal", rr.Points3D([[key[0], key[1], 0.0]], radii=[key[2]], colors=[GOAL_RGB],
+                                                        labels=["goal"], show_labels=True))
+                self._last_goal = key
+        self._log_robot_path(x, y)
+
+    def _log_robot_path(self, x: float, y: float) -> None:
+        # The path grows every step: logging it whole each step would make the file quadratic.
+        # Pieces of at most `path_piece_steps` points stay visible (latest-at) once complete.
+        if not self._path_pieces or len(self._path_pieces[-1]) >= self.path_piece_steps:
+            start = [self._path_pieces[-1][-1]] if self._path_pieces else []
+            self._path_pieces.append(start)
+        piece = self._path_pieces[-1]
+        piece.append((x, y))
+        if len(piece) >= 2:
+            strip = [[px, py, 0.02] for px, py in piece]
+            self._rec.log(f"world/robot_path/{len(self._path_pieces) - 1:03d}",
+                          rr.LineStrips3D([strip], radii=0.03, colors=[PATH_RGB]))
+
+    def _log_pedestrians(self, peds: Sequence[Mapping[str, Any]], marked: Mapping[int, str], dt: float) -> None:
+        centers, radii, colors, labels = [], [], [], []
+        window = max(2, int(round(self.trail_seconds / dt)) + 1)
+        present = set()
+        for ped in peds:
+            pid = int(ped["id"])
+            x, y = (float(v) for v in ped["world_position"])
+            colour = marked.get(pid)
+            centers.append([x, y, PEDESTRIAN_HEIGHT_M / 2])
+            radii.append(float(ped["radius"]))
+            colors.append(color_rgb(colour) if colour else UNMARKED_RGB)
+            labels.append(f"#{pid} {colour}" if colour else f"#{pid}")
+            self._trails.setdefault(pid, deque(maxlen=window)).append((x, y))
+            present.add(pid)
+        for pid in set(self._trails) - present:  # replaced or removed pedestrians
+            del self._trails[pid]
+        self._rec.log("world/pedestrians", rr.Cylinders3D(
+            lengths=[PEDESTRIAN_HEIGHT_M] * len(centers), radii=radii, centers=centers, colors=colors,
+            labels=labels, show_labels=True))
+        # A fixed window per pedestrian keeps each step's trail data bounded.
+        strips, strip_colors = [], []
+        for pid, colour in zip((int(p["id"]) for p in peds), colors):
+            trail = self._trails[pid]
+            if len(trail) >= 2:
+                strips.append([[px, py, 0.05] for px, py in trail])
+                strip_colors.append(colour)
+        self._rec.log("world/trails", rr.LineStrips3D(strips, radii=0.04, colors=strip_colors))
+
+    # --- camera ---------------------------------------------------------------------------
+
+    def _log_camera(self, image: np.ndarray, camera: tuple[np.ndarray, int, int, np.ndarray],
+                    peds: Sequence[Mapping[str, Any]], marked: Mapping[int, str]) -> None:
+        K, width, height, T = camera
+        key = (K.tobytes(), width, height, T.tobytes())
+        if key != self._last_camera:  # static for an episode in practice: log only on change
+            self._rec.log("world/robot/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+            self._rec.log("world/robot/camera", rr.Pinhole(
+                image_from_camera=K, resolution=[width, height], camera_xyz=rr.ViewCoordinates.RDF,
+                image_plane_distance=1.0))
+            self._last_camera = key
+        self._rec.log("world/robot/camera/image", self._jpeg(image))
+        arrays, colors, labels = [], [], []
+        camera_xy = (float(T[0, 3]), float(T[1, 3]))  # distances are from the camera centre (SPEC 2)
+        for ped in peds:
+            if ped.get("bbox") is None:
+                continue
+            label = ground_one(ped["position"], ped["velocity"], ped["bbox"], width, camera_xy=camera_xy)
+            metres = math.hypot(float(ped["position"][0]) - camera_xy[0], float(ped["position"][1]) - camera_xy[1])
+            colour = marked.get(int(ped["id"]))
+            arrays.append([float(v) for v in ped["bbox"]])
+            colors.append(color_rgb(colour) if colour else UNMARKED_RGB)
+            name = f"#{int(ped['id'])} {colour}" if colour else f"#{int(ped['id'])} (unmarked)"
+            labels.append(f"{name}: {label['zone']}, {label['distance_bin']} {metres:.1f} m, {label['direction']}")
+        self._rec.log("world/robot/camera/boxes", rr.Boxes2D(
+            array=np.asarray(arrays, dtype=np.float32).reshape(-1, 4), array_format=rr.Box2DFormat.XYXY,
+            colors=colors, labels=labels, show_labels=True))
+
+    def _jpeg(self, image: np.ndarray) -> rr.EncodedImage:
+        ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(image[..., ::-1]),
+                               [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if not ok:
+            raise ValueError(f"could not JPEG-encode an image of shape {image.shape}")
+        return rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg")
+
+    # --- policy, plots, events ------------------------------------------------------------
+
+    def _log_policy(self, output: Any) -> None:
+        action = output.action
+        invalid = bool(output.invalid)
+        self._rec.log("plots/events/invalid", rr.Scalars(float(invalid)))
+        self._rec.log("policy/action", rr.TextDocument(f"{action.phrase()} ({action.code})"))
+        if not output.decided:
+            return  # a held action: the answer, prompt and image shown are those of the decision
+        self._stats["decisions"] += 1
+        self._stats["invalid_actions"] += int(invalid)
+        self._rec.log("policy/answer", rr.TextDocument(_answer_markdown(output), media_type="text/markdown"))
+        self._rec.log("policy/log", rr.TextLog(
+            f"{action.phrase()}{'  [INVALID answer, stopped]' if invalid else ''} "
+            f"({float(output.decision_time_s):.2f} s)", level="WARN" if invalid else "INFO"))
+        if output.prompt is not None and output.prompt != self._last_prompt:
+            self._rec.log("policy/prompt", rr.TextDocument(output.prompt))
+            self._last_prompt = output.prompt
+        if output.image is not None:
+            self._rec.log("policy/image", self._jpeg(_rgb_image(output.image, "output.image")))
+
+    def _log_plots_and_events(self, robot: Mapping[str, Any], peds: Sequence[Mapping[str, Any]],
+                              events: Mapping[str, Any]) -> None:
+        rec = self._rec
+        rec.log("plots/speed", rr.Scalars(float(robot["v"])))
+        rec.log("plots/angular_speed", rr.Scalars(float(robot["omega"])))
+        closest = min((surface_distance(robot, p) for p in peds), default=None)
+        near_miss = closest is not None and closest < NEAR_MISS_M
+        if closest is not None:
+            rec.log("plots/closest_distance", rr.Scalars(closest))
+            self._stats["min_distance_m"] = min(self._stats["min_distance_m"], closest)
+        collision = bool(events.get("collision", False))
+        rec.log("plots/events/collision", rr.Scalars(float(collision)))
+        rec.log("plots/events/near_miss", rr.Scalars(float(near_miss)))
+        self._stats["collision_steps"] += int(collision)
+        self._stats["near_miss_steps"] += int(near_miss)
+        if collision:
+            hits = ", ".join(str(c) for c in events.get("collisions") or []) or "unknown"
+            rec.log("events/log", rr.TextLog(f"collision with {hits}", level="ERROR"))
+        if events.get("goal_reached"):
+            self._stats["goal_reached"] = True
+            rec.log("events/log", rr.TextLog("goal reached", level="INFO"))
+        if events.get("timeout"):
+            self._stats["timeout"] = True
+            rec.log("events/log", rr.TextLog("timeout", level="WARN"))
+
+
+def _rgb_image(image: Any, what: str) -> np.ndarray:
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"{what} must be an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}")
+    return image
+
+
+def _camera_model(camera: Mapping[str, Any]) -> tuple[np.ndarray, int, int, np.ndarray]:
+    """(K, width, height, T_robot_camera) from info['camera'], checked."""
+    where = "info['camera']"
+    K = np.asarray(_require(camera, "K", where), dtype=np.float64)
+    T = np.asarray(_require(camera, "T_robot_camera", where), dtype=np.float64)
+    if K.shape != (3, 3) or T.shape != (4, 4):
+        raise ValueError(f"{where}: K must be 3x3 and T_robot_camera 4x4, got {K.shape} and {T.shape}")
+    return K, int(_require(camera, "width", where)), int(_require(camera, "height", where)), T
+
+
+def _answer_markdown(output: Any) -> str:
+    """The decision as markdown: action first, then the answer's parts, then the full text verbatim."""
+    action = output.action
+    lines = [
+        f"**Action:** {action.phrase()} (`{action.code}`)",
+        f"**Invalid:** {'yes (unparseable answer, stop used)' if output.invalid else 'no'}",
+        f"**Decision time:** {float(output.decision_time_s):.2f} s",
+    ]
+    for name, text in (output.parts or {}).items():
+        lines += ["", f"### {name.replace('_', ' ').capitalize()}", str(text)]
+    fence = "~~~~"  # tildes: the answer may itself contain ``` fences
+    lines += ["", "### Full answer", fence, str(output.text), fence]
+    return "\n".join(lines)
+
+
+def _world_extent(info: Mapping[str, Any], robot: Mapping[str, Any]) -> tuple[tuple[float, float], float]:
+    """Centre and span (m) of walls, robot and goal, for the 3-D view's initial eye."""
+    xs = [float(robot["x"])]
+    ys = [float(robot["y"])]
+    if robot.get("goal") is not None:
+        xs.append(float(robot["goal"][0]))
+        ys.append(float(robot["goal"][1]))
+    for w in info.get("walls") or []:
+        xs += [float(w[0]), float(w[2])]
+        ys += [float(w[1]), float(w[3])]
+    span = max(max(xs) - min(xs), max(ys) - min(ys), 8.0)
+    return (0.5 * (max(xs) + min(xs)), 0.5 * (max(ys) + min(ys))), span
+
+
+def record_episode(
+    env: Any,
+    policy: Any,
+    path: str | Path,
+    seed: int | None,
+    *,
+    max_steps: int | None = None,
+    **recorder_kwargs: Any,
+) -> dict[str, Any]:
+    """Run one episode of ``policy`` in ``env`` and record it to ``path``; returns the summary.
+
+    The loop is the plain Gymnasium one (reset, then act/step until terminated or truncated), so
+    the trajectory is the same with or without recording. ``max_steps`` is a safety cap for envs
+    without a time limit.
+    """
+    observation, info = env.reset(seed=seed)
+    policy.reset(seed=seed)
+    episode_id = str(info.get("episode_id") or f"{info.get('scene', 'episode')}-s{seed}")
+    with EpisodeRecorder(path, episode_id, scene=info.get("scene"), **recorder_kwargs) as recorder:
+        recorder.log_step(observation, info, None)
+        steps = 0
+        while max_steps is None or steps < max_steps:
+            output = policy.act(observation, info)
+            observation, _, terminated, truncated, info = env.step(output.command)
+            recorder.log_step(observation, info, output)
+            steps += 1
+            if terminated or truncated:
+                break
+    return {**recorder.summary(), "seed": seed, "policy": getattr(policy, "name", type(policy).__name__)}

@@ -1,0 +1,1 @@
+"""Adapters from data sources to the plain input model of ``labeler.model``."""

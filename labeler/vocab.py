@@ -1,0 +1,75 @@
+"""Canonical label codes (machine-readable files) and their phrases (VQA text), SPEC sections 2 and 8.
+
+Each table is an ordered tuple of ``(code, phrase)``; the order is the order of the bins, so
+the index of a code is what the vectorised grounding functions return.
+"""
+from __future__ import annotations
+
+ZONES: tuple[tuple[str, str], ...] = (
+    ("left", "on the left"),
+    ("slightly_left", "slightly to the left"),
+    ("front", "directly in front"),
+    ("slightly_right", "slightly to the right"),
+    ("right", "on the right"),
+)
+DISTANCE_BINS: tuple[tuple[str, str], ...] = (
+    ("very_close", "very close"),
+    ("close", "close"),
+    ("moderate", "moderate"),
+    ("far", "far"),
+    ("very_far", "very far"),
+)
+# Clockwise from north (robot forward); "stationary" last.
+DIRECTIONS: tuple[tuple[str, str], ...] = (
+    ("N", "north"),
+    ("NE", "northeast"),
+    ("E", "east"),
+    ("SE", "southeast"),
+    ("S", "south"),
+    ("SW", "southwest"),
+    ("W", "west"),
+    ("NW", "northwest"),
+    ("stationary", "stationary"),
+)
+PREDICTIONS: tuple[tuple[str, str], ...] = (
+    ("started_moving", "started moving"),
+    ("continues_moving", "continues moving"),
+    ("turning_left", "turning left"),
+    ("turning_right", "turning right"),
+    ("stopping", "stopping"),
+    ("remains_stationary", "remains stationary"),
+)
+INTERACTIONS: tuple[tuple[str, str], ...] = (
+    ("trajectory_conflict", "trajectory conflict"),
+    ("crossing_west_to_east", "path crossing west-to-east"),
+    ("crossing_east_to_west", "path crossing east-to-west"),
+    ("pass_by", "pass-by"),
+    ("no_risk", "no risk"),
+)
+
+ZONE_CODES = tuple(c for c, _ in ZONES)
+DISTANCE_CODES = tuple(c for c, _ in DISTANCE_BINS)
+DIRECTION_CODES = tuple(c for c, _ in DIRECTIONS)
+PREDICTION_CODES = tuple(c for c, _ in PREDICTIONS)
+INTERACTION_CODES = tuple(c for c, _ in INTERACTIONS)
+
+STATIONARY = len(DIRECTIONS) - 1  # index of "stationary" in DIRECTIONS
+# Indices used by the motion rules.
+(STARTED_MOVING, CONTINUES_MOVING, TURNING_LEFT, TURNING_RIGHT, STOPPING, REMAINS_STATIONARY) = range(6)
+(TRAJECTORY_CONFLICT, CROSSING_WEST_TO_EAST, CROSSING_EAST_TO_WEST, PASS_BY, NO_RISK) = range(5)
+
+PHRASES: dict[str, dict[str, str]] = {
+    "zone": dict(ZONES),
+    "distance_bin": dict(DISTANCE_BINS),
+    "direction": dict(DIRECTIONS),
+    "prediction": dict(PREDICTIONS),
+    "interaction": dict(INTERACTIONS),
+}
+
+
+def phrase(aspect: str, code: str) -> str:
+    """The VQA phrase of a canonical code, e.g. ``phrase("zone", "front") == "directly in front"``."""
+    try:
+        return PHRASES[aspect][code]
+    except KeyError:
+        raise ValueError(f"unknown {aspect} code {code!r}") from None

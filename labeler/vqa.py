@@ -1,0 +1,237 @@
+"""The VQA text: round-1 and round-2 questions and answers, and a parser for round-1 answers.
+
+Answers are regular on purpose, so a small model can learn them and a parser can read them back:
+one line per section (``Perception:``, ``Prediction:``, ``Interaction:``, ``Reasoning:``; round 2:
+``Groups:``, ``Final action:``, ``Explanation:``), one sentence per marked pedestrian in colour
+order, facts in a fixed order (colour, zone, distance, direction), the SPEC phrases verbatim.
+Wording varies over a few templates, chosen per record by a seeded ``random.Random``.
+"""
+from __future__ import annotations
+
+import random
+import re
+from collections.abc import Sequence
+
+from labeler import vocab
+from labeler.labelling import PedestrianLabel
+
+ROUND1_QUESTIONS = (
+    "{marked} For each marked pedestrian, describe its position, distance and movement "
+    "direction, predict its movement and its interaction with the robot, then reason about the scene.",
+    "{marked} Describe where each marked pedestrian is, how far it is and which way it moves, "
+    "predict its next movement, classify its interaction with the robot and sum up.",
+    "You are the robot's navigation assistant. {marked} Give the perception, prediction and "
+    "interaction of every marked pedestrian, then a short reasoning.",
+)
+ROUND2_QUESTIONS = (
+    "Now describe the group dynamics of the marked pedestrians, choose the robot's final action "
+    "and explain it.",
+    "Considering the whole scene, which marked pedestrians form groups, what should the robot do, "
+    "and why?",
+    "Summarise the groups among the marked pedestrians, then give the final action and an "
+    "explanation.",
+)
+PERCEPTION = (
+    "{Ref} is {zone} at a {dist} distance and {dir}.",
+    "{Ref} is {zone}, at a {dist} distance, and {dir}.",
+    "{Ref} appears {zone} at a {dist} distance and {dir}.",
+)
+PREDICTION = (
+    "{Ref} {pred}.",
+    "Next, {ref} {pred}.",
+    "From its recent motion, {ref} {pred}.",
+)
+INTERACTION = (
+    "{Ref}: {inter}.",
+    "{Ref} and the robot: {inter}.",
+    "Interaction between {ref} and the robot: {inter}.",
+)
+ADVICE = {
+    "trajectory_conflict": "The robot should slow down and keep clear of it.",
+    "crossing_west_to_east": "The robot should let it cross before moving on.",
+    "crossing_east_to_west": "The robot should let it cross before moving on.",
+    "pass_by": "It will pass beside the robot, so the robot can keep its course with some space.",
+}
+RISK_ORDER = ("trajectory_conflict", "crossing_west_to_east", "crossing_east_to_west", "pass_by")
+
+_REFERENT = re.compile(r"the pedestrian in the ([a-z]+) box", re.IGNORECASE)
+
+
+def referent(colour: str) -> str:
+    return f"the pedestrian in the {colour} box"
+
+
+def _cap(text: str) -> str:
+    return text[:1].upper() + text[1:]
+
+
+def _join(items: Sequence[str]) -> str:
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def marked_sentence(colours: Sequence[str]) -> str:
+    if not colours:
+        return "No pedestrian is marked in this image."
+    if len(colours) == 1:
+        return f"One pedestrian is marked, in the {colours[0]} box."
+    return f"{len(colours)} pedestrians are marked, in the {_join(list(colours))} boxes."
+
+
+def round1_question(colours: Sequence[str], template: int = 0, image: bool = True,
+                    tracks: dict[str, Sequence[tuple[float, float]]] | None = None) -> str:
+    """Round-1 question listing the colours present; ``image`` adds the ``<image>`` token.
+    ``tracks`` (text-only records): recent robot-frame positions per colour, oldest first."""
+    text = ROUND1_QUESTIONS[template % len(ROUND1_QUESTIONS)].format(marked=marked_sentence(colours))
+    if tracks is not None:
+        lines = [f"{c}: " + " ".join(f"({x:.2f}, {y:.2f})" for x, y in tracks[c]) for c in colours]
+        text = ("No image: the pedestrians are given by their recent positions in the robot frame "
+                "(x forward, y left, metres, oldest first), named by the colour of the box they "
+                "would have in the camera image.\n" + "\n".join(lines) + "\n" + text)
+    return ("<image>\n" + text) if image else text
+
+
+def _direction_phrase(code: str) -> str:
+    return "stationary" if code == "stationary" else f"moving towards {vocab.phrase('direction', code)}"
+
+
+def _prediction_phrase(label: PedestrianLabel) -> str:
+    towards = vocab.phrase("direction", label.direction)
+    return {
+        "started_moving": f"started moving towards {towards}",
+        "continues_moving": f"continues moving towards {towards}",
+        "turning_left": "is turning left",
+        "turning_right": "is turning right",
+        "stopping": "is stopping",
+        "remains_stationary": "remains stationary",
+    }[label.prediction]
+
+
+def _risky(labels: Sequence[PedestrianLabel]) -> list[PedestrianLabel]:
+    risky = [p for p in labels if p.interaction in RISK_ORDER]
+    return sorted(risky, key=lambda p: (RISK_ORDER.index(p.interaction), p.distance_m))
+
+
+def _fill(template: str, label: PedestrianLabel, **fields: str) -> str:
+    ref = referent(label.color)
+    return template.format(Ref=_cap(ref), ref=ref, **fields)
+
+
+def round1_answer(labels: Sequence[PedestrianLabel], rng: random.Random) -> str:
+    """Perception, prediction, interaction per marked pedestrian, then the reasoning summary."""
+    if not labels:
+        return ("Perception: No marked pedestrian is in view.\nPrediction: None.\nInteraction: None.\n"
+                "Reasoning: No marked pedestrian is in view, so no pedestrian constrains the robot.")
+    p_t, r_t, i_t = (rng.choice(t) for t in (PERCEPTION, PREDICTION, INTERACTION))
+    perception = " ".join(
+        _fill(p_t, p, zone=vocab.phrase("zone", p.zone), dist=vocab.phrase("distance_bin", p.distance_bin),
+              dir=_direction_phrase(p.direction)) for p in labels)
+    prediction = " ".join(_fill(r_t, p, pred=_prediction_phrase(p)) for p in labels)
+    interaction = " ".join(_fill(i_t, p, inter=vocab.phrase("interaction", p.interaction)) for p in labels)
+    return (f"Perception: {perception}\nPrediction: {prediction}\nInteraction: {interaction}\n"
+            f"Reasoning: {reasoning(labels)}")
+
+
+def _describe(p: PedestrianLabel) -> str:
+    return (f"{referent(p.color)} is {vocab.phrase('zone', p.zone)} at a "
+            f"{vocab.phrase('distance_bin', p.distance_bin)} distance ({vocab.phrase('interaction', p.interaction)})")
+
+
+def reasoning(labels: Sequence[PedestrianLabel]) -> str:
+    """Chain-of-thought summary: how many, the most relevant risk and what it implies."""
+    count = "There is one marked pedestrian." if len(labels) == 1 else f"There are {len(labels)} marked pedestrians."
+    risky = _risky(labels)
+    if not risky:
+        return f"{count} No marked pedestrian is at risk of collision with the robot."
+    top = risky[0]
+    text = f"{count} Most relevant: {_describe(top)}. {ADVICE[top.interaction]}"
+    if len(risky) > 1:
+        text += " Also watch " + _join([f"{referent(p.color)} ({vocab.phrase('interaction', p.interaction)})"
+                                        for p in risky[1:]]) + "."
+    rest = len(labels) - len(risky)
+    if rest:
+        text += " The other pedestrian poses no risk." if rest == 1 else f" The other {rest} pose no risk."
+    return text
+
+
+def groups_sentence(labels: Sequence[PedestrianLabel]) -> str:
+    """Groups among the marked pedestrians (ground-truth group ids)."""
+    if not labels:
+        return "No marked pedestrian is in view."
+    members: dict[int, list[PedestrianLabel]] = {}
+    for p in labels:
+        if p.group is not None:
+            members.setdefault(p.group, []).append(p)
+    groups = [g for g in members.values() if len(g) > 1]
+    if not groups:
+        return "Every marked pedestrian moves on its own."
+    parts = []
+    for g in groups:
+        verb = "stand" if all(p.direction == "stationary" for p in g) else "walk"
+        parts.append(f"the pedestrians in the {_join([p.color for p in g])} boxes {verb} together as a group")
+    grouped = {id(p) for g in groups for p in g}
+    alone = [p.color for p in labels if id(p) not in grouped]
+    text = _cap("; ".join(parts)) + "."
+    if alone:
+        text += (f" The pedestrian in the {alone[0]} box is alone." if len(alone) == 1
+                 else f" The pedestrians in the {_join(alone)} boxes are each alone.")
+    return text
+
+
+def round2_question(rng: random.Random) -> str:
+    return rng.choice(ROUND2_QUESTIONS)
+
+
+def round2_answer(groups: str, final_action: str, explanation: str) -> str:
+    return f"Groups: {groups}\nFinal action: {final_action}\nExplanation: {explanation}"
+
+
+def automatic_explanation(labels: Sequence[PedestrianLabel], action: str) -> str:
+    risky = _risky(labels)
+    if risky:
+        return f"{_cap(_describe(risky[0]))}, so the robot chooses to {action}."
+    return f"No marked pedestrian is at risk of collision, so the robot chooses to {action}."
+
+
+def _longest_first(table: Sequence[tuple[str, str]]) -> list[tuple[str, str]]:
+    return sorted(table, key=lambda item: -len(item[1]))
+
+
+_DIR_WORDS = {p: c for c, p in vocab.DIRECTIONS if c != "stationary"}
+_DIRECTION_RE = re.compile(r"moving towards (" + "|".join(sorted(_DIR_WORDS, key=len, reverse=True)) + r")\b")
+
+
+def _find(table: Sequence[tuple[str, str]], text: str) -> str | None:
+    for code, words in _longest_first(table):
+        if re.search(r"(?<![\w-])" + re.escape(words) + r"(?![\w-])", text):
+            return code
+    return None
+
+
+def parse_round1(answer: str) -> dict[str, dict[str, str | None]]:
+    """Read a round-1 answer back into codes: ``{colour: {zone, distance_bin, direction,
+    prediction, interaction}}`` (None where a fact is missing)."""
+    sections = dict(re.findall(r"^(Perception|Prediction|Interaction|Reasoning): (.*)$", answer, re.MULTILINE))
+    out: dict[str, dict[str, str | None]] = {}
+
+    def per_pedestrian(section: str):
+        text = sections.get(section, "")
+        hits = list(_REFERENT.finditer(text))
+        for k, hit in enumerate(hits):
+            end = hits[k + 1].start() if k + 1 < len(hits) else len(text)
+            yield hit.group(1).lower(), text[hit.end():end]
+
+    for colour, seg in per_pedestrian("Perception"):
+        dist = re.search(r"at an? (very close|close|moderate|very far|far) distance", seg)
+        direction = _DIRECTION_RE.search(seg)
+        out[colour] = {
+            "zone": _find(vocab.ZONES, seg),
+            "distance_bin": {p: c for c, p in vocab.DISTANCE_BINS}[dist.group(1)] if dist else None,
+            "direction": _DIR_WORDS[direction.group(1)] if direction else
+            ("stationary" if re.search(r"\bstationary\b", seg) else None),
+            "prediction": None, "interaction": None,
+        }
+    for colour, seg in per_pedestrian("Prediction"):
+        out.setdefault(colour, {})["prediction"] = _find(vocab.PREDICTIONS, seg)
+    for colour, seg in per_pedestrian("Interaction"):
+        out.setdefault(colour, {})["interaction"] = _find(vocab.INTERACTIONS, seg)
+    return out

@@ -1,0 +1,66 @@
+"""`autospatial-sim generate`: simulated episodes -> dataset folder; workers never change the output."""
+
+import pytest
+
+from autospatial_sim import generate
+from labeler import vqa
+from labeler.dataset import load_dataset
+from policy.actions import parse_action
+
+SMALL = dict(scenes=["crossing"], episodes=2, seed=4, every=3, image_size=(96, 72), max_steps=7, progress=False)
+
+
+@pytest.fixture(scope="module")
+def one_worker(tmp_path_factory):
+    return generate.generate_dataset(out=tmp_path_factory.mktemp("gen") / "w1", workers=1, **SMALL)
+
+
+def _files(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_two_workers_give_the_same_dataset_as_one(one_worker, tmp_path):
+    two = generate.generate_dataset(out=tmp_path / "w2", workers=2, **SMALL)
+    a, b = _files(one_worker), _files(two)
+    assert sorted(a) == sorted(b) and len([n for n in a if n.startswith("images/")]) == 6
+    assert all(a[name] == b[name] for name in a)
+
+
+def test_records_are_ordered_labelled_and_carry_the_oracle_action(one_worker):
+    records, manifest = load_dataset(one_worker)
+    assert [r.id for r in records] == [f"crossing-s4-e{e}-f{f:04d}" for e in (0, 1) for f in (0, 3, 6)]
+    assert manifest["source"] == "simulator" and manifest["counts"]["round2"] == {"automatic": 6}
+    assert [e["episode"] for e in manifest["episodes"]] == ["crossing-s4-e0", "crossing-s4-e1"]
+    assert manifest["episodes"][0]["env_seed"] != manifest["episodes"][1]["env_seed"]
+    assert manifest["counts"]["pedestrians"] > 0
+    for r in records:
+        action, valid = parse_action(r.label["action"])
+        assert valid and action.phrase() == r.label["action"]
+        assert vqa.parse_round1(r.llava["conversations"][1]["value"]) == {
+            p["color"]: {k: p[k] for k in ("zone", "distance_bin", "direction", "prediction", "interaction")}
+            for p in r.label["pedestrians"]}
+        for p in r.label["pedestrians"]:
+            x0, y0, x1, y1 = p["bbox"]
+            assert 0 <= x0 < x1 <= 96 and 0 <= y0 < y1 <= 72
+
+
+def test_episode_seeds_depend_only_on_seed_scene_and_index():
+    assert generate.episode_seed(4, "crossing", 1) == generate.episode_seed(4, "crossing", 1)
+    assert len({generate.episode_seed(4, s, i) for s in ("crossing", "corridor") for i in range(3)}) == 6
+
+
+def test_bad_requests_are_clear_errors(tmp_path, capsys):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    generate.add_arguments(parser)
+    args = parser.parse_args(["--scenes", "nowhere", "--episodes", "1", "--out", str(tmp_path / "x")])
+    assert generate.main(args) == 1
+    assert "unknown scene(s) nowhere" in capsys.readouterr().err
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        args = parser.parse_args(["--scenes", "crossing", "--episodes", "1", "--out", str(tmp_path / "y"),
+                                  "--backend", "ray", "--quiet"])
+        assert generate.main(args) == 1
+        assert "needs the 'ray' package" in capsys.readouterr().err

@@ -1,0 +1,181 @@
+"""The VQA writer: byte-identical output for a seed, answers that agree with labels.jsonl,
+template variety, round 2 (automatic and manual), the dataset folder layout."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from labeler import vocab, vqa
+from labeler.annotations import load_annotations
+from labeler.config import LabelerConfig
+from labeler.dataset import DatasetWriter, load_dataset
+from labeler.model import Camera, Frame, Pedestrian, SequenceData
+from labeler.pipeline import write_dataset
+
+CAMERA = Camera.pinhole(width=160, height=120, hfov_deg=100)
+ACTIONS = ("move straight at normal speed", "move slightly left at slow speed", "stop")
+
+
+def crowd_sequences(n_seq=3, steps=30, seed=0):
+    """Sequences of a robot driving among walkers and standers with groups; every 3rd frame
+    labelled, with an image and an action."""
+    rng = np.random.default_rng(seed)
+    sequences = []
+    for s in range(n_seq):
+        starts = rng.uniform([1.0, -6.0], [12.0, 6.0], size=(7, 2))
+        vels = rng.uniform(-1.3, 1.3, size=(7, 2))
+        vels[:2] = 0.0                                  # two standers
+        turn = rng.uniform(-0.8, 0.8, size=7)
+        frames = []
+        for i in range(steps):
+            t = 0.1 * i
+            peds = []
+            for k in range(7):
+                a = turn[k] * t
+                c, sn = math.cos(a), math.sin(a)
+                v = (c * vels[k, 0] - sn * vels[k, 1], sn * vels[k, 0] + c * vels[k, 1])
+                pos = starts[k] + np.array(v) * t
+                peds.append(Pedestrian(k + 10 * s, (float(pos[0]), float(pos[1])), v,
+                                       visible_fraction=float(0.2 + 0.8 * ((k + i) % 5) / 4),
+                                       group=(k // 2) if k < 6 else None))
+            image = np.full((120, 160, 3), 60 + 10 * s, np.uint8)
+            frames.append(Frame(t, (0.5 * t, 0.0, 0.0), peds, (0.5, 0.0), CAMERA, frame_id=i, image=image,
+                                label=i % 3 == 0, project_boxes=True,
+                                action=ACTIONS[(i // 3) % len(ACTIONS)]))
+        sequences.append(SequenceData(f"sim-s{seed}-e{s}", "simulator", frames))
+    return sequences
+
+
+def build(out, seed=0, annotations=None, sequences=None):
+    writer = DatasetWriter(out, "simulator", seed, LabelerConfig())
+    return write_dataset(sequences or crowd_sequences(), writer, annotations=annotations, progress=False)
+
+
+def test_same_seed_gives_byte_identical_dataset(tmp_path):
+    build(tmp_path / "a", seed=5)
+    build(tmp_path / "b", seed=5)
+    build(tmp_path / "c", seed=6)
+    for name in ("llava.json", "labels.jsonl", "manifest.json"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    images = sorted(p.name for p in (tmp_path / "a" / "images").iterdir())
+    assert images and images == sorted(p.name for p in (tmp_path / "b" / "images").iterdir())
+    assert all((tmp_path / "a" / "images" / n).read_bytes() == (tmp_path / "b" / "images" / n).read_bytes()
+               for n in images)
+    # another seed changes the wording, never the labels
+    assert (tmp_path / "a" / "llava.json").read_bytes() != (tmp_path / "c" / "llava.json").read_bytes()
+    assert (tmp_path / "a" / "labels.jsonl").read_bytes() == (tmp_path / "c" / "labels.jsonl").read_bytes()
+
+
+def test_every_answer_agrees_with_its_labels(tmp_path):
+    build(tmp_path / "ds")
+    records, manifest = load_dataset(tmp_path / "ds")
+    assert len(records) == 30 and manifest["counts"]["records"] == 30
+    seen = {aspect: set() for aspect in ("zone", "distance_bin", "direction", "prediction", "interaction")}
+    for r in records:
+        answer = r.llava["conversations"][1]["value"]
+        parsed = vqa.parse_round1(answer)
+        expected = {p["color"]: {k: p[k] for k in seen} for p in r.label["pedestrians"]}
+        assert parsed == expected, r.id
+        question = r.llava["conversations"][0]["value"]
+        assert question.startswith("<image>\n")
+        for colour in expected:
+            assert f" {colour}" in question                    # the question lists the colours present
+        for p in r.label["pedestrians"]:
+            for aspect in seen:
+                seen[aspect].add(p[aspect])
+    # the fixture exercises most classes, so the agreement check is not trivial
+    assert seen["zone"] == set(vocab.ZONE_CODES)
+    assert len(seen["direction"]) >= 6 and len(seen["interaction"]) >= 3 and len(seen["prediction"]) >= 3
+
+
+def test_colours_follow_nearest_first_and_visibility(tmp_path):
+    build(tmp_path / "ds")
+    records, _ = load_dataset(tmp_path / "ds")
+    for r in records:
+        peds = r.label["pedestrians"]
+        assert [p["color"] for p in peds] == [c for c, _ in zip(("red", "blue", "green", "yellow", "purple",
+                                                                  "orange", "cyan", "pink"), peds)]
+        dists = [math.hypot(*p["position"]) for p in peds]
+        assert dists == sorted(dists)
+
+
+def test_wording_varies_over_templates_but_keeps_the_phrases(tmp_path):
+    build(tmp_path / "ds")
+    records, _ = load_dataset(tmp_path / "ds")
+    questions = {r.llava["conversations"][0]["value"].split(". ", 1)[-1] for r in records}
+    perception_starts = {r.llava["conversations"][1]["value"].split(" at a ")[0].split(" box ")[-1]
+                         for r in records if r.label["pedestrians"]}
+    assert len(questions) >= 2 and len(perception_starts) >= 2
+    for r in records:
+        answer = r.llava["conversations"][1]["value"]
+        assert [line.split(":")[0] for line in answer.splitlines()] == ["Perception", "Prediction", "Interaction",
+                                                                         "Reasoning"]
+
+
+def test_automatic_round2_from_ground_truth(tmp_path):
+    manifest = build(tmp_path / "ds")
+    records, _ = load_dataset(tmp_path / "ds")
+    assert manifest["counts"]["round2"] == {"automatic": 30}
+    for r in records:
+        assert r.label["round2"] == "automatic"
+        answer = r.llava["conversations"][3]["value"]
+        assert f"Final action: {r.label['action']}\n" in answer
+        groups_line = answer.splitlines()[0]
+        groups = {}
+        for p in r.label["pedestrians"]:
+            if p["group"] is not None:
+                groups.setdefault(p["group"], []).append(p["color"])
+        together = [m for m in groups.values() if len(m) > 1]
+        assert groups_line.count("together as a group") == len(together)
+        for members in together:
+            assert all(f"{c}" in groups_line for c in members)
+        if not together:
+            assert groups_line == "Groups: Every marked pedestrian moves on its own."
+
+
+def test_manual_round2_annotations_override_and_are_counted(tmp_path):
+    path = tmp_path / "manual.jsonl"
+    path.write_text("# manual round 2\n" + json.dumps({
+        "id": "sim-s0-e1-f0009", "groups": [["red", "blue"]], "final_action": "stop",
+        "explanation": "Two people block the way."}) + "\n" + json.dumps({
+        "id": "nope-f0001", "final_action": "stop", "explanation": "x"}) + "\n")
+    manifest = build(tmp_path / "ds", annotations=load_annotations(path))
+    records, _ = load_dataset(tmp_path / "ds")
+    manual = [r for r in records if r.label["round2"] == "manual"]
+    assert [r.id for r in manual] == ["sim-s0-e1-f0009"]
+    assert manual[0].label["action"] == "stop"
+    assert manual[0].llava["conversations"][3]["value"] == (
+        "Groups: The pedestrians in the red and blue boxes form a group.\nFinal action: stop\n"
+        "Explanation: Two people block the way.")
+    assert manifest["annotations"] == {"used": 1, "unmatched": 1, "unmatched_ids": ["nope-f0001"]}
+
+
+@pytest.mark.parametrize("line, message", [
+    ("{not json", "not valid JSON"),
+    (json.dumps({"id": "a", "explanation": "x"}), "'final_action' missing"),
+    (json.dumps({"id": "a", "final_action": "stop", "explanation": "x", "groups": [["red", "mauve"]]}), "'groups'"),
+])
+def test_malformed_annotations_name_file_and_line(tmp_path, line, message):
+    path = tmp_path / "a.jsonl"
+    path.write_text("\n" + line + "\n")
+    with pytest.raises(ValueError, match=rf"a.jsonl:2: .*{message}"):
+        load_annotations(path)
+
+
+def test_empty_frames_and_text_only_records(tmp_path):
+    frames = [Frame(0.1 * i, (0.0, 0.0, 0.0), [Pedestrian(1, (-4.0, 0.0))], (0.0, 0.0), CAMERA, frame_id=i,
+                    project_boxes=True) for i in range(3)]  # behind the robot: never in view
+    writer = DatasetWriter(tmp_path / "t", "eth_ucy", 0, LabelerConfig(), text_only=True)
+    write_dataset([SequenceData("x", "eth_ucy", frames)], writer, progress=False)
+    records, manifest = load_dataset(tmp_path / "t")
+    assert len(records) == 3 and manifest["text_only"] is True and not (tmp_path / "t" / "images").exists()
+    assert "image" not in records[0].llava and records[0].label["image"] is None
+    assert "<image>" not in records[0].llava["conversations"][0]["value"]
+    assert records[0].llava["conversations"][1]["value"].startswith("Perception: No marked pedestrian is in view.")
+
+
+def test_output_folder_with_foreign_files_is_refused(tmp_path):
+    (tmp_path / "mine.txt").write_text("keep me")
+    with pytest.raises(ValueError, match="not a dataset"):
+        DatasetWriter(tmp_path, "simulator", 0, LabelerConfig())
