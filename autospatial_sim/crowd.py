@@ -147,7 +147,8 @@ class Crowd:
         if self.react_to_robot:  # the robot moves by its own dynamics, not by forces
             state[-1, 0:2] = robot_xy
             state[-1, 2:4] = robot_velocity
-        self.walked += np.linalg.norm(self.positions - before, axis=1)
+        moved = self.positions - before
+        self.walked += np.sqrt((moved * moved).sum(axis=1))
         # the library keeps a copy of every state; drop it so long episodes stay flat in memory
         self.sim.peds.ped_states.clear()
         self.sim.peds.group_states.clear()
@@ -161,7 +162,10 @@ class Crowd:
         """New goals (walk back and forth) or new people, as the scene's `on_goal` says."""
         if self.spec.on_goal == "stop":
             return []
-        reached = np.linalg.norm(self.goals - self.positions, axis=1) < ARRIVAL_DISTANCE
+        to_goal = self.goals - self.positions
+        reached = (to_goal * to_goal).sum(axis=1) < ARRIVAL_DISTANCE**2
+        if not reached.any():
+            return []
         arrivals, handled = [], set()
         for i in np.flatnonzero(reached):
             members = self._members(int(i))

@@ -7,6 +7,7 @@ progress towards the goal in metres, +10 on reaching it, -10 on a collision.
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -15,7 +16,7 @@ from gymnasium import spaces
 
 from .camera import CameraConfig, robot_pose_matrix
 from .crowd import Crowd
-from .geometry import point_segment_distance, vectors_to_robot, world_to_robot
+from .geometry import point_segment_distance, rotation_2d
 from .renderer import WorldRenderer
 from .robot import Robot
 from .scene import SceneSpec, load_scene, sample_scene
@@ -57,6 +58,8 @@ class SocialNavEnv(gym.Env):
         self._black = np.zeros((height, width, 3), np.uint8)
         self._image = self._black
         self._segments = self.scene.obstacle_segments
+        self._robot_limits = {k: getattr(r, k) for k in (
+            "radius", "goal_tolerance", "max_speed", "max_angular_speed", "max_accel", "max_angular_accel")}
         self._seed, self._episode = None, 0
 
     # ---------------------------------------------------------------- gym API
@@ -82,31 +85,35 @@ class SocialNavEnv(gym.Env):
         return self._observe(events)
 
     def step(self, action):
-        action = np.asarray(action, np.float64).reshape(-1)
-        if action.shape != (2,) or not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be two finite numbers (v, omega), got {action.tolist()}")
-        before = np.linalg.norm(self.goal - self.robot.xy)
-        self.robot.step(action, self.dt)
+        try:
+            v, omega = (float(a) for a in np.ravel(action))
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be two numbers (v, omega), got {action!r}") from None
+        if not (math.isfinite(v) and math.isfinite(omega)):
+            raise ValueError(f"action must be two finite numbers (v, omega), got {[v, omega]}")
+        gx, gy = self.goal
+        before = math.hypot(gx - self.robot.x, gy - self.robot.y)
+        self.robot.step(v, omega, self.dt)
         with np.errstate(divide="ignore", invalid="ignore"):  # the library divides by zero speeds
             arrivals = self.crowd.step(self.robot.xy, self.robot.velocity)
         if self.world:
             for arrival in arrivals:
                 if arrival.new_id is not None:
                     self.world.restyle(arrival.index, self.np_random)
-        speeds = np.linalg.norm(self.crowd.velocities, axis=1)
-        moving = speeds > FACING_MIN_SPEED
-        self.facing = np.where(moving, np.arctan2(self.crowd.velocities[:, 1], self.crowd.velocities[:, 0]),
-                               self.facing)
+        vel = self.crowd.velocities
+        moving = (vel * vel).sum(axis=1) > FACING_MIN_SPEED**2
+        self.facing = np.where(moving, np.arctan2(vel[:, 1], vel[:, 0]), self.facing)
         self.t += self.dt
         self.steps += 1
 
         collisions = self._collisions()
-        goal_reached = bool(np.linalg.norm(self.goal - self.robot.xy) <= self.scene.robot.goal_tolerance)
+        after = math.hypot(gx - self.robot.x, gy - self.robot.y)
+        goal_reached = after <= self.scene.robot.goal_tolerance
         terminated = bool(collisions) or goal_reached
         truncated = not terminated and self.t >= self.scene.time_limit - 1e-9
         events = {"collision": bool(collisions), "collisions": collisions, "goal_reached": goal_reached,
                   "timeout": truncated}
-        reward = float(before - np.linalg.norm(self.goal - self.robot.xy)) + 10.0 * goal_reached - 10.0 * bool(collisions)
+        reward = (before - after) + 10.0 * goal_reached - 10.0 * bool(collisions)
         obs, info = self._observe(events)
         return obs, reward, terminated, truncated, info
 
@@ -121,8 +128,9 @@ class SocialNavEnv(gym.Env):
     # ---------------------------------------------------------------- internals
     def _collisions(self) -> list:
         r = self.scene.robot.radius
-        d = np.linalg.norm(self.crowd.positions - self.robot.xy, axis=1) - r - self.crowd.radius
-        hits: list = [int(i) for i in self.crowd.ids[d < 0]]
+        offset = self.crowd.positions - (self.robot.x, self.robot.y)
+        touching = (offset * offset).sum(axis=1) < (r + self.crowd.radius) ** 2  # surface distance < 0
+        hits: list = self.crowd.ids[touching].tolist()
         if len(self._segments) and point_segment_distance(self.robot.xy, self._segments).min() - r < 0:
             hits.append("wall")
         return hits
@@ -137,13 +145,14 @@ class SocialNavEnv(gym.Env):
         boxes: list = [None] * n
         visible = np.zeros(n)
         if self.world:
-            moving = np.linalg.norm(crowd.velocities, axis=1) > FACING_MIN_SPEED
+            moving = (crowd.velocities**2).sum(axis=1) > FACING_MIN_SPEED**2
             self.world.set_pedestrians(crowd.positions, self.facing, crowd.walked, moving)
             self._image, mask = self.world.render(T_wc)
             boxes = self.world.boxes(mask)
             visible = self.world.visible_fractions(T_wc, crowd.positions, crowd.radius)
-        pos_r = world_to_robot(crowd.positions, robot.xy, robot.yaw)
-        vel_r = vectors_to_robot(crowd.velocities, robot.yaw)
+        R = rotation_2d(robot.yaw)  # robot -> world; row vectors times R go world -> robot
+        xy = np.array([robot.x, robot.y])
+        pos_r, vel_r = (crowd.positions - xy) @ R, crowd.velocities @ R
         fields = zip(crowd.ids.tolist(), pos_r.tolist(), vel_r.tolist(), boxes, visible.tolist(), crowd.groups,
                      crowd.positions.tolist(), crowd.velocities.tolist())
         pedestrians = [{"id": i, "position": p, "velocity": v, "bbox": b, "visible_fraction": f, "group": g,
@@ -155,17 +164,13 @@ class SocialNavEnv(gym.Env):
             "pedestrians": pedestrians,
             "camera": {**self._camera_info, "T_world_camera": T_wc.tolist()},
             "robot": {"x": robot.x, "y": robot.y, "yaw": robot.yaw, "v": robot.v, "omega": robot.omega,
-                      "radius": self.scene.robot.radius, "goal": self.goal.tolist(),
-                      "goal_tolerance": self.scene.robot.goal_tolerance,
-                      "max_speed": self.scene.robot.max_speed, "max_angular_speed": self.scene.robot.max_angular_speed,
-                      "max_accel": self.scene.robot.max_accel, "max_angular_accel": self.scene.robot.max_angular_accel},
+                      "goal": self.goal.tolist(), **self._robot_limits},
             "walls": self._segments.tolist(),
             "events": events,
             "time_limit": self.scene.time_limit,
         }
-        goal_r = world_to_robot(self.goal[None], robot.xy, robot.yaw)[0]
         obs = {"image": self._image if self.world else self._black,
-               "goal": goal_r.astype(np.float32),
+               "goal": ((self.goal - xy) @ R).astype(np.float32),
                "velocity": np.array([robot.v, robot.omega], np.float32)}
         return obs, info
 

@@ -6,8 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import wrap_angle
 from .scene import RobotSpec
+
+
+def _clip(x: float, low: float, high: float) -> float:
+    return low if x < low else high if x > high else x
 
 
 @dataclass
@@ -27,13 +30,13 @@ class Robot:
     def velocity(self) -> np.ndarray:
         return self.v * np.array([math.cos(self.yaw), math.sin(self.yaw)])
 
-    def step(self, command: np.ndarray, dt: float) -> None:
+    def step(self, v: float, omega: float, dt: float) -> None:
         """Track the commanded (v, omega) within the speed and acceleration limits, then integrate."""
         s = self.spec
-        v_cmd = float(np.clip(command[0], 0.0, s.max_speed))
-        w_cmd = float(np.clip(command[1], -s.max_angular_speed, s.max_angular_speed))
-        self.v += float(np.clip(v_cmd - self.v, -s.max_accel * dt, s.max_accel * dt))
-        self.omega += float(np.clip(w_cmd - self.omega, -s.max_angular_accel * dt, s.max_angular_accel * dt))
+        v_cmd = _clip(v, 0.0, s.max_speed)
+        w_cmd = _clip(omega, -s.max_angular_speed, s.max_angular_speed)
+        self.v += _clip(v_cmd - self.v, -s.max_accel * dt, s.max_accel * dt)
+        self.omega += _clip(w_cmd - self.omega, -s.max_angular_accel * dt, s.max_angular_accel * dt)
         # exact unicycle integration over the step (arc of constant curvature)
         if abs(self.omega) > 1e-9:
             yaw_new = self.yaw + self.omega * dt
@@ -44,4 +47,4 @@ class Robot:
             yaw_new = self.yaw
             self.x += self.v * dt * math.cos(self.yaw)
             self.y += self.v * dt * math.sin(self.yaw)
-        self.yaw = float(wrap_angle(yaw_new))
+        self.yaw = (yaw_new + math.pi) % (2 * math.pi) - math.pi
