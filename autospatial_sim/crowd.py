@@ -89,6 +89,8 @@ class Crowd:
         self.flow = np.array([s.flow for s in starts], int)
         self.standing = np.array([s.standing for s in starts], bool)
         self.outbound = np.ones(n, bool)  # walking from the start region towards the goal region
+        self.wait_until = np.full(n, -1.0)  # end of the current dwell at a goal (s), -1 when walking
+        self.t = 0.0
         self.radius = spec.pedestrian_radius
         self.robot_radius = spec.robot.radius
         self.walked = np.zeros(n)  # distance walked, drives the gait phase
@@ -147,6 +149,7 @@ class Crowd:
         if self.react_to_robot:  # the robot moves by its own dynamics, not by forces
             state[-1, 0:2] = robot_xy
             state[-1, 2:4] = robot_velocity
+        self.t += self.dt
         moved = self.positions - before
         self.walked += np.sqrt((moved * moved).sum(axis=1))
         # the library keeps a copy of every state; drop it so long episodes stay flat in memory
@@ -175,6 +178,13 @@ class Crowd:
             flow = self.spec.flows[self.flow[i]]
             offsets = self.goals[members] - self.goals[members].mean(axis=0)
             if self.spec.on_goal == "new_goal":
+                if self.wait_until[i] >= 0:  # already standing there for its dwell time
+                    if self.t < self.wait_until[i]:
+                        continue
+                    self.wait_until[members] = -1.0
+                elif flow.dwell[1] > 0:  # stand a while (stopping, then started moving)
+                    self.wait_until[members] = self.t + self.rng.uniform(*flow.dwell)
+                    continue
                 self.outbound[members] = ~self.outbound[members]
                 region = flow.goal if self.outbound[i] else flow.start
                 self.goals[members] = sample_point(self.rng, region, [], self.spec, 0.0) + offsets

@@ -100,6 +100,7 @@ FLOW_FIELDS = {
     "speed": (list, [1.0, 1.4], lambda v: _range(v) or (None if v[0] > 0 else "speeds must be > 0")),
     "group": (bool, False, None),
     "standing": (bool, False, None),
+    "dwell": (list, [0.0, 0.0], lambda v: _range(v) or (None if v[0] >= 0 else "must be >= 0 s")),
 }
 WALL_FIELDS = {"segment": (list, REQUIRED, _segment), "height": (NUM, 2.0, _positive), "thickness": (NUM, 0.1, _positive)}
 PROP_FIELDS = {
@@ -161,6 +162,7 @@ class FlowSpec:
     speed: tuple[float, float]
     group: bool
     standing: bool
+    dwell: tuple[float, float] = (0.0, 0.0)  # seconds standing at each goal before the next (new_goal)
 
 
 @dataclass(frozen=True)
@@ -203,7 +205,7 @@ def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
         flows.append(FlowSpec(
             count=f["count"], start=tuple(map(tuple, f["start"])),
             goal=tuple(map(tuple, f["goal"])) if f["goal"] else None,
-            speed=tuple(f["speed"]), group=f["group"], standing=f["standing"]))
+            speed=tuple(f["speed"]), group=f["group"], standing=f["standing"], dwell=tuple(f["dwell"])))
     walls = [_read_table(w, WALL_FIELDS, f"walls[{i}]", source) for i, w in enumerate(top["walls"])]
     props = [_read_table(p, PROP_FIELDS, f"props[{i}]", source) for i, p in enumerate(top["props"])]
     if math.dist(robot["start"], robot["goal"]) <= robot["goal_tolerance"]:

@@ -217,3 +217,18 @@ def test_import_leaves_logging_and_cwd_clean(tmp_path):
     assert out.stdout.split() == [str(logging.WARNING), "0"]
     assert not os.path.exists(tmp_path / "file.log")
     assert "DEBUG" not in out.stderr
+
+
+def test_dwell_makes_pedestrians_stop_then_walk_on():
+    flow = [{"count": 1, "start": [[3.0, 3.0], [4.0, 4.0]], "goal": [[3.0, 3.0], [2.0, 2.0]],
+             "speed": [1.0, 1.0], "dwell": [2.0, 2.0]}]
+    env = autospatial_sim.make_env(parse_scene(scene_dict(on_goal="new_goal", flow=flow)), camera=False)
+    env.reset(seed=0)
+    speeds = []
+    for _ in range(60):
+        _, _, _, _, info = env.step(np.zeros(2, np.float32))
+        speeds.append(np.linalg.norm(info["pedestrians"][0]["world_velocity"]))
+    speeds = np.array(speeds)
+    still = np.flatnonzero(speeds < 0.05)
+    assert len(still) >= 5                         # it stood at its goal for about 2 s
+    assert speeds[still[-1] + 1:].max() > 0.8      # then walked on to a new goal
