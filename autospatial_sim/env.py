@@ -70,10 +70,13 @@ class SocialNavEnv(gym.Env):
         self.robot = Robot(self.scene.robot, *instance.robot_start, instance.robot_yaw)
         self.goal = instance.robot_goal
         self.crowd = Crowd(instance, self.dt, rng)
+        # looks (clothes, heights) get their own stream, drawn whether or not there is a camera,
+        # so turning the camera on never changes how the episode unfolds
+        self._looks_rng = np.random.default_rng(int(rng.integers(2**63)))
         heading = self.crowd.goals - self.crowd.positions
         self.facing = np.arctan2(heading[:, 1], heading[:, 0])
         if self.world:
-            self.world.build(self.scene, self.crowd.n, rng)
+            self.world.build(self.scene, self.crowd.n, self._looks_rng)
         self.t, self.steps = 0.0, 0
         # named by the last explicit seed and the resets since it, so the same seed gives the same id
         if seed is not None:
@@ -99,7 +102,7 @@ class SocialNavEnv(gym.Env):
         if self.world:
             for arrival in arrivals:
                 if arrival.new_id is not None:
-                    self.world.restyle(arrival.index, self.np_random)
+                    self.world.restyle(arrival.index, self._looks_rng)
         vel = self.crowd.velocities
         moving = (vel * vel).sum(axis=1) > FACING_MIN_SPEED**2
         self.facing = np.where(moving, np.arctan2(vel[:, 1], vel[:, 0]), self.facing)

@@ -232,3 +232,14 @@ def test_dwell_makes_pedestrians_stop_then_walk_on():
     still = np.flatnonzero(speeds < 0.05)
     assert len(still) >= 5                         # it stood at its goal for about 2 s
     assert speeds[still[-1] + 1:].max() > 0.8      # then walked on to a new goal
+
+
+def test_camera_on_or_off_gives_the_same_episode():
+    """Looks are drawn from their own stream: rendering never shifts the crowd's randomness."""
+    tracks = []
+    for camera in (True, False):
+        env = autospatial_sim.make_env("doorway", camera=camera, **SMALL)  # doorway replaces people
+        _, t, info = run(env, 100, command=(0.0, 0.0))
+        tracks.append(t)
+    assert max(p["id"] for p in info["pedestrians"]) >= 2  # someone was replaced by a new person
+    assert np.array_equal(tracks[0], tracks[1])

@@ -1,0 +1,164 @@
+"""Subcommands of the eval package: `evaluate`, `bench-spatial`, `demo`, `replay`."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+EASY_SCENES = "crossing,overtaking,standing_group,walking_group"
+
+
+def _csv(text: str) -> list[str]:
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise argparse.ArgumentTypeError("expected a comma-separated list")
+    return items
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _input_errors(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """Bad input (a file, a field, a name) ends the command with its message instead of a traceback."""
+    def run(args: argparse.Namespace) -> int:
+        from autospatial_sim import SceneError
+        from eval.results import EvaluationError
+        from eval.spatial import SpatialDataError
+        from eval.trajectory import TrajectoryError
+
+        try:
+            return handler(args)
+        except (EvaluationError, SceneError, SpatialDataError, TrajectoryError) as err:
+            print(f"autospatial-sim {args.command}: error: {err}", file=sys.stderr)
+            return 2
+    return run
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from eval.aggregate import markdown_tables
+    from eval.runner import evaluate
+
+    data = evaluate(args.policy, args.scenes, args.episodes, args.seed, args.out, record=args.record,
+                    workers=args.workers, progress=not args.quiet, time_limit=args.time_limit)
+    print(markdown_tables(data["aggregate"]))
+    out = Path(args.out)
+    print(f"metrics:      {out / 'metrics.json'}")
+    print(f"trajectories: {out / 'trajectories'}/")
+    if args.record:
+        print(f"recordings:   {out / 'recordings'}/  (open with `rerun FILE.rrd`)")
+    if not args.no_report:
+        from eval.report import write_report
+
+        print(f"report:       {write_report(out)}")
+    return 0
+
+
+def _bench_spatial(args: argparse.Namespace) -> int:
+    import json
+
+    from eval.spatial import answer_with_model, format_scores, score_predictions
+
+    if args.model:
+        predictions = answer_with_model(args.model, args.data or Path(args.labels).parent, args.split,
+                                        args.limit, args.save_predictions)
+    else:
+        predictions = args.predictions
+    # With --limit only the answered records are scored; otherwise a missing answer scores 0.
+    result = score_predictions(args.labels, predictions, split=args.split,
+                               skip_missing=bool(args.model and args.limit))
+    print(format_scores(result))
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+        print(f"scores: {out}")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from eval.demo import run_demo
+
+    run_demo(args.out, quick=args.quick, workers=args.workers, retrain=args.retrain)
+    return 0
+
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate", help="run policies in closed loop over scenes x seeds and score every episode",
+        description="Run each policy on each scene for N seeds (headless), write metrics.json, "
+        "trajectories/ and report.md to --out. A rerun into the same folder skips finished episodes.")
+    p.add_argument("--policy", type=_csv, default=["oracle"],
+                   help="comma list of oracle | straight | sfm | vlm:MODEL_DIR, shown side by side (default: oracle)")
+    p.add_argument("--scenes", type=_csv, default=_csv(EASY_SCENES),
+                   help=f"comma list of scene names or .toml files (default: {EASY_SCENES})")
+    p.add_argument("--episodes", type=_positive_int, default=5, help="seeds per policy and scene (default: 5)")
+    p.add_argument("--seed", type=int, default=0, help="first seed; episode k uses seed + k (default: 0)")
+    p.add_argument("--out", default="runs/eval", help="evaluation folder (default: runs/eval)")
+    p.add_argument("--time-limit", type=float, default=None,
+                   help="seconds per episode, overriding each scene's own limit")
+    p.add_argument("--record", action="store_true", help="also write recordings/{episode_id}.rrd for Rerun")
+    p.add_argument("--workers", type=_positive_int, default=1,
+                   help="parallel worker processes; results do not depend on it (default: 1)")
+    p.add_argument("--no-report", action="store_true", help="skip report.md and its plots")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_input_errors(_evaluate))
+
+
+def _add_bench_spatial(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "bench-spatial", help="keyword score of spatial answers against labels (SPEC section 5)",
+        description="Score free-text answers (direction, angular zone, distance per colour-boxed "
+        "pedestrian) against labels.jsonl: 1 exact, 0.5 adjacent, 0 otherwise.")
+    p.add_argument("--labels", required=True, help="labels.jsonl of a dataset folder")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--predictions", help='JSONL of {"id": ..., "answer": "free text"}')
+    src.add_argument("--model", help="a trained model folder: answer the records with it, then score")
+    p.add_argument("--data", help="dataset folder with the images, for --model (default: the labels' folder)")
+    p.add_argument("--split", default="test",
+                   help="score records whose 'split' is this; a labels file without splits is scored whole "
+                   "(default: test)")
+    p.add_argument("--limit", type=_positive_int, default=None, help="with --model: answer at most N records")
+    p.add_argument("--save-predictions", help="with --model: also write the model's answers to this JSONL")
+    p.add_argument("--out", help="write {overall, direction, zone, distance, items, ...} to this JSON file")
+    p.set_defaults(func=_input_errors(_bench_spatial))
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo", help="the whole loop at small scale: data, tiny VLM, spatial bench, closed loop, report",
+        description="Generate a small dataset on the embedded default, train (or reuse) the tiny VLM, "
+        "score it on the spatial benchmark, evaluate it beside the oracle and straight baselines, "
+        "record one episode for Rerun and write the report. About 10 minutes on 2 cores.")
+    p.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
+    p.add_argument("--quick", action="store_true", help="CI size: a minute or two, numbers are not meaningful")
+    p.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default: 2)")
+    p.add_argument("--retrain", action="store_true", help="train the tiny VLM even if OUT/model exists")
+    p.set_defaults(func=_input_errors(_demo))
+
+
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    try:
+        replay = importlib.import_module("eval.replay")
+    except ModuleNotFoundError as err:  # written by another package's engineer
+        if err.name != "eval.replay":
+            raise
+        return
+    p = sub.add_parser("replay", help="open or convert a Rerun recording of an episode",
+                       description=(replay.__doc__ or "Replay a recorded episode.").strip(),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    replay.add_arguments(p)
+    p.set_defaults(func=replay.main)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    _add_evaluate(sub)
+    _add_bench_spatial(sub)
+    _add_demo(sub)
+    _add_replay(sub)
+

@@ -1,0 +1,201 @@
+"""`autospatial-sim demo`: the whole loop at small scale on the embedded default.
+
+    OUT/data/            a small simulated spatial VQA dataset, split train/test by episode
+    OUT/model/           the tiny VLM fine-tuned on it (reused when already trained on this data)
+    OUT/spatial/         its answers to the test records and their keyword scores
+    OUT/eval/            closed-loop evaluation beside the oracle and straight baselines, report.md
+    OUT/recordings/      one VLM episode for Rerun
+    OUT/demo.md          where everything is, with the headline numbers
+
+Each stage skips what a previous run of the same plan in OUT already finished.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+
+@dataclass(frozen=True)
+class DemoPlan:
+    """Sizes of every stage (the full demo is sized for about 10 minutes on 2 cores)."""
+
+    data_scenes: tuple[str, ...]
+    data_episodes: int
+    label_every: int
+    test_fraction: float
+    epochs: float
+    bench_records: int
+    eval_scenes: tuple[str, ...]
+    eval_episodes: int
+    time_limit: float | None          # seconds per episode (None: each scene's own)
+    seed: int = 0
+
+
+FULL = DemoPlan(data_scenes=("crossing", "frontal_approach", "overtaking", "standing_group", "walking_group",
+                             "corridor"),
+                data_episodes=4, label_every=5, test_fraction=0.15, epochs=3.0, bench_records=40,
+                eval_scenes=("crossing", "frontal_approach", "overtaking"), eval_episodes=3, time_limit=None)
+QUICK = DemoPlan(data_scenes=("crossing", "frontal_approach"), data_episodes=1, label_every=10, test_fraction=0.5,
+                 epochs=1.0, bench_records=4, eval_scenes=("frontal_approach",), eval_episodes=1, time_limit=4.0)
+
+
+class Stages:
+    """Numbered progress lines around each stage, with its wall time."""
+
+    def __init__(self, total: int) -> None:
+        self.total, self.done, self.started = total, 0, time.perf_counter()
+
+    def run(self, title: str, work: Callable[[], Any]) -> Any:
+        self.done += 1
+        print(f"\n[{self.done}/{self.total}] {title}", flush=True)
+        start = time.perf_counter()
+        result = work()
+        print(f"      done in {time.perf_counter() - start:.0f} s "
+              f"(total {time.perf_counter() - self.started:.0f} s)", flush=True)
+        return result
+
+
+def _check_plan(out: Path, plan: DemoPlan) -> None:
+    path = out / "demo-plan.json"
+    wanted = asdict(plan)
+    if path.exists():
+        saved = json.loads(path.read_text(encoding="utf-8"))
+        if saved != json.loads(json.dumps(wanted)):
+            from eval.results import EvaluationError
+
+            raise EvaluationError(f"{out} holds a demo run with other settings ({path}); "
+                                  "use another --out or delete that folder")
+    out.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(wanted, indent=1) + "\n", encoding="utf-8")
+
+
+def make_dataset(out: Path, plan: DemoPlan, workers: int) -> Path:
+    """Generate the dataset and tag a train/test split (episodes never straddle the split)."""
+    from autospatial_sim.generate import generate_dataset
+    from labeler.tools import split_folder
+
+    data = out / "data"
+    if (data / "manifest.json").exists():
+        print(f"      reusing {data}")
+        return data
+    raw = out / "data-unsplit"
+    shutil.rmtree(raw, ignore_errors=True)
+    generate_dataset(list(plan.data_scenes), plan.data_episodes, plan.seed, raw, workers=workers,
+                     every=plan.label_every)
+    split_folder(raw, data, test_fraction=plan.test_fraction, seed=plan.seed)
+    shutil.rmtree(raw)
+    return data
+
+
+def train_model(out: Path, data: Path, plan: DemoPlan, retrain: bool) -> Path:
+    """Fine-tune the tiny VLM on the dataset's train split, or reuse a finished one."""
+    from policy.tiny import read_marker
+    from policy.train import TrainOptions, train
+
+    model = out / "model"
+    marker = read_marker(model) if model.exists() else {}
+    if not retrain and marker.get("trained") and marker.get("data") == str(data):
+        print(f"      reusing {model} (trained {marker.get('steps')} steps; --retrain to train again)")
+        return model
+    shutil.rmtree(model, ignore_errors=True)
+    summary = train(TrainOptions(data=str(data), model="tiny", out=str(model), epochs=plan.epochs, seed=plan.seed))
+    print(f"      loss {summary['first_loss']:.3f} -> {summary['final_loss']:.3f} in {summary['steps']} steps")
+    return model
+
+
+def bench_model(out: Path, model: Path, data: Path, plan: DemoPlan) -> dict[str, Any]:
+    """Answer the first test records with the model and score the answers."""
+    from eval.spatial import answer_with_model, format_scores, score_predictions
+
+    folder = out / "spatial"
+    answers = answer_with_model(model, data, "test", plan.bench_records, save_to=folder / "predictions.jsonl")
+    result = score_predictions(data / "labels.jsonl", answers, split="test", skip_missing=True)
+    (folder / "scores.json").write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+    print(format_scores(result))
+    return result
+
+
+def evaluate_policies(out: Path, model: Path, plan: DemoPlan, workers: int) -> dict[str, Any]:
+    from eval.aggregate import markdown_tables
+    from eval.runner import evaluate
+
+    data = evaluate([f"vlm:{model}", "oracle", "straight"], list(plan.eval_scenes), plan.eval_episodes,
+                    plan.seed, out / "eval", workers=workers, time_limit=plan.time_limit)
+    print(markdown_tables(data["aggregate"], metrics=("success", "collision", "min_distance_m",
+                                                      "space_compliance", "invalid_actions")))
+    return data
+
+
+def record_one(out: Path, model: Path, plan: DemoPlan) -> Path:
+    """One VLM episode recorded for Rerun (the first evaluation scene and seed)."""
+    import autospatial_sim
+    from policy import make_policy
+
+    from eval.recorder import record_episode
+
+    scene = plan.eval_scenes[0]
+    path = out / "recordings" / f"vlm-{scene}-s{plan.seed}.rrd"
+    if path.exists():
+        print(f"      reusing {path}")
+        return path
+    overrides = {"time_limit": plan.time_limit} if plan.time_limit else {}
+    env = autospatial_sim.make_env(scene, **overrides)
+    try:
+        tmp = path.with_name(f".{path.name}.partial.rrd")
+        record_episode(env, make_policy(f"vlm:{model}"), tmp, plan.seed)
+        tmp.replace(path)
+    finally:
+        env.close()
+    return path
+
+
+def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, Any], report: Path) -> Path:
+    from eval.results import load_metrics
+
+    groups = load_metrics(out / "eval")["aggregate"]
+    lines = ["# AutoSpatial-Sim demo", "",
+             f"Spatial benchmark (tiny VLM, {spatial['records']} test records): overall "
+             f"{spatial['overall']:.3f}, direction {spatial['direction']:.3f}, zone {spatial['zone']:.3f}, "
+             f"distance {spatial['distance']:.3f}.", "",
+             "| policy | scene | success | collision | min distance (m) |", "|---|---|---|---|---|"]
+    for g in groups:
+        m = g["metrics"]
+        dist = m["min_distance_m"]["mean"]
+        lines.append(f"| {g['policy']} | {g['scene']} | {m['success']['mean']:.2f} | "
+                     f"{m['collision']['mean']:.2f} | {'-' if dist is None else f'{dist:.2f}'} |")
+    lines += ["", "Files:", "", *[f"- {name}: `{path}`" for name, path in paths.items()],
+              f"- report: `{report}`", ""]
+    summary = out / "demo.md"
+    summary.write_text("\n".join(lines), encoding="utf-8")
+    return summary
+
+
+def run_demo(out: str | Path = "runs/demo", quick: bool = False, workers: int = 2,
+             retrain: bool = False) -> dict[str, Path]:
+    """Run every stage; returns the paths of what it wrote."""
+    from eval.report import write_report
+
+    out = Path(out)
+    plan = QUICK if quick else FULL
+    _check_plan(out, plan)
+    stages = Stages(6)
+    data = stages.run("generating the spatial VQA dataset", lambda: make_dataset(out, plan, workers))
+    model = stages.run("training the tiny VLM", lambda: train_model(out, data, plan, retrain))
+    spatial = stages.run("spatial benchmark (keyword score)", lambda: bench_model(out, model, data, plan))
+    stages.run("closed-loop evaluation: tiny VLM, oracle, straight",
+               lambda: evaluate_policies(out, model, plan, workers))
+    recording = stages.run("recording one VLM episode for Rerun", lambda: record_one(out, model, plan))
+    report = stages.run("writing the report", lambda: write_report(out / "eval"))
+    paths = {"dataset": data, "model": model, "spatial scores": out / "spatial" / "scores.json",
+             "evaluation": out / "eval" / "metrics.json", "recording": recording}
+    summary = write_summary(out, paths, spatial, report)
+    print("\nEverything is in", out)
+    for name, path in {**paths, "report": report, "summary": summary}.items():
+        print(f"  {name:<15} {path}")
+    print(f"  replay with:    rerun {recording}")
+    return {**paths, "report": report, "summary": summary}

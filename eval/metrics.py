@@ -1,0 +1,180 @@
+"""Closed-loop social-navigation metrics of one episode (SPEC section 6), from its trajectory.
+
+Conventions (all distances are surface distances, all rates are per second):
+- d = |x_r - x_h| - r_r - r_h to each pedestrian; to a wall, point-to-segment distance - r_r.
+- The scored span ends at the first step within `goal_tolerance` of the goal (the goal step),
+  or at the last step when the goal is never reached.
+- Per-step fractions (proxemic zones, space compliance) count the steps of the span; a step
+  with no pedestrian counts as "public" (beyond 3.6 m) and as compliant.
+- Collision: d < 0 at some step; `pedestrian_collisions` counts distinct pedestrians.
+- Near misses: per pedestrian, each time its d goes from >= 0.5 m (or absent) to < 0.5 m.
+- Time to collision: for each step and pedestrian, the time until the two discs would touch if
+  both kept their current velocities (0 when already touching); the episode's minimum, in
+  seconds, None when no pair ever approaches.
+- Speed, acceleration, jerk: magnitudes of the first, second and third finite differences of
+  the robot's (x, y) position, divided by dt, dt^2, dt^3.
+- Path length over (x, y) only; the ratio and SPL use the straight-line distance from the start
+  to the goal region, |goal - start| - goal_tolerance.
+- Path irregularity: total absolute change of the robot's yaw per metre travelled (rad/m).
+- Invalid actions: decisions whose text could not be parsed (a held decision counts once).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from eval.trajectory import EpisodeSpec, TrajectoryArrays
+
+INTIMATE_M = 0.45
+PERSONAL_M = 1.2
+SOCIAL_M = 3.6
+COMPLIANCE_M = 0.5
+NEAR_MISS_M = 0.5
+
+# Metrics that are averaged over seeds, in report order; everything else in a row is context.
+NUMERIC_METRICS: tuple[str, ...] = (
+    "success", "collision", "pedestrian_collisions", "wall_collision", "timeout",
+    "time_to_goal_s", "path_length_m", "path_length_ratio", "spl",
+    "min_distance_m", "mean_distance_m", "min_wall_distance_m",
+    "intimate_fraction", "personal_fraction", "social_fraction", "space_compliance",
+    "near_misses", "min_ttc_s",
+    "speed_min", "speed_mean", "speed_max", "accel_min", "accel_mean", "accel_max",
+    "jerk_min", "jerk_mean", "jerk_max", "path_irregularity",
+    "invalid_actions", "decisions", "duration_s",
+)
+
+
+def pedestrian_distances(traj: TrajectoryArrays) -> np.ndarray:
+    """(N, M) surface distances robot-pedestrian; +inf where the pedestrian is absent."""
+    gap = np.linalg.norm(traj.ped_xy - traj.robot_xy[:, None, :], axis=-1)
+    d = gap - traj.robot_radius[:, None] - traj.ped_radius
+    return np.where(traj.present, d, np.inf)
+
+
+def wall_distances(traj: TrajectoryArrays, walls: Sequence[Sequence[float]]) -> np.ndarray:
+    """(N,) surface distance from the robot to the nearest wall segment; +inf without walls."""
+    if not walls:
+        return np.full(len(traj.t), np.inf)
+    seg = np.asarray(walls, float)                     # (W, 4)
+    a, b = seg[:, :2], seg[:, 2:]
+    ab = b - a
+    p = traj.robot_xy[:, None, :]                     # (N, 1, 2)
+    length2 = np.einsum("wk,wk->w", ab, ab)
+    s = np.einsum("nwk,wk->nw", p - a, ab) / np.where(length2 > 0, length2, 1.0)
+    s = np.clip(s, 0.0, 1.0)
+    nearest = a + s[..., None] * ab                    # (N, W, 2)
+    dist = np.linalg.norm(p - nearest, axis=-1).min(axis=1)
+    return dist - traj.robot_radius
+
+
+def time_to_collision(traj: TrajectoryArrays) -> np.ndarray:
+    """(N, M) seconds until the robot and pedestrian discs touch at constant velocities."""
+    heading = np.stack([np.cos(traj.robot_yaw), np.sin(traj.robot_yaw)], axis=-1)
+    robot_vel = traj.robot_v[:, None] * heading                        # (N, 2)
+    p = traj.ped_xy - traj.robot_xy[:, None, :]                        # relative position
+    u = traj.ped_vel - robot_vel[:, None, :]                           # relative velocity
+    reach = traj.robot_radius[:, None] + traj.ped_radius
+    a = np.einsum("nmk,nmk->nm", u, u)
+    b = np.einsum("nmk,nmk->nm", p, u)
+    c = np.einsum("nmk,nmk->nm", p, p) - reach**2
+    disc = b * b - a * c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tau = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
+    approaching = (a > 0) & (b < 0) & (disc >= 0)
+    ttc = np.where(approaching, tau, np.inf)
+    ttc = np.where(c <= 0, 0.0, ttc)                                   # already touching
+    return np.where(traj.present, ttc, np.inf)
+
+
+def _stats(values: np.ndarray, prefix: str) -> dict[str, float | None]:
+    if values.size == 0:
+        return {f"{prefix}_min": None, f"{prefix}_mean": None, f"{prefix}_max": None}
+    return {f"{prefix}_min": float(values.min()), f"{prefix}_mean": float(values.mean()),
+            f"{prefix}_max": float(values.max())}
+
+
+def motion_stats(xy: np.ndarray, dt: float) -> dict[str, float | None]:
+    """Speed, acceleration and jerk (min / mean / max) of a path sampled every dt seconds."""
+    out: dict[str, float | None] = {}
+    diff = xy
+    for order, name in enumerate(("speed", "accel", "jerk"), start=1):
+        diff = np.diff(diff, axis=0)
+        out.update(_stats(np.linalg.norm(diff, axis=-1) / dt**order, name))
+    return out
+
+
+def _entering_events(inside: np.ndarray) -> int:
+    """Count False->True transitions per column; a column inside at step 0 counts once."""
+    if inside.size == 0:
+        return 0
+    before = np.vstack([np.zeros((1, inside.shape[1]), bool), inside[:-1]])
+    return int(np.sum(inside & ~before))
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def episode_metrics(rows: Sequence[Mapping[str, Any]], spec: EpisodeSpec) -> dict[str, Any]:
+    """Every SPEC section 6 metric of one episode from its trajectory rows."""
+    full = TrajectoryArrays.from_rows(rows)
+    goal = np.asarray(spec.goal, float)
+    to_goal = np.linalg.norm(full.robot_xy - goal, axis=1)
+    at_goal = np.flatnonzero((to_goal <= spec.goal_tolerance) & (full.t <= spec.time_limit + 1e-9))
+    goal_reached = at_goal.size > 0
+    traj = full.head(int(at_goal[0]) + 1) if goal_reached else full
+
+    d_ped = pedestrian_distances(traj)                               # (N, M)
+    closest = d_ped.min(axis=1) if d_ped.shape[1] else np.full(len(traj.t), np.inf)
+    d_wall = wall_distances(traj, spec.walls)
+
+    ped_hit = np.any(d_ped < 0, axis=0)
+    wall_hit = bool(np.any(d_wall < 0))
+    hit_steps = np.flatnonzero((closest < 0) | (d_wall < 0))
+    collision = hit_steps.size > 0
+
+    steps = np.diff(traj.robot_xy, axis=0)
+    path_length = float(np.linalg.norm(steps, axis=1).sum())
+    straight = max(float(np.linalg.norm(goal - full.robot_xy[0])) - spec.goal_tolerance, 0.0)
+    success = goal_reached and not collision
+    duration = float(traj.t[-1] - traj.t[0])
+    timeout = not goal_reached and full.t[-1] >= spec.time_limit - 0.5 * spec.dt
+
+    with_peds = np.isfinite(closest)
+    n = len(traj.t)
+    yaw_change = np.abs(np.angle(np.exp(1j * np.diff(traj.robot_yaw)))).sum()
+    ttc = time_to_collision(traj)
+
+    metrics: dict[str, Any] = {
+        "success": success,
+        "collision": collision,
+        "pedestrian_collisions": int(ped_hit.sum()),
+        "collided_pedestrians": [traj.ped_ids[j] for j in np.flatnonzero(ped_hit)],
+        "wall_collision": wall_hit,
+        "first_collision_t": float(traj.t[hit_steps[0]]) if collision else None,
+        "timeout": bool(timeout),
+        "goal_reached": goal_reached,
+        "time_to_goal_s": float(traj.t[-1] - traj.t[0]) if goal_reached else None,
+        "path_length_m": path_length,
+        "path_length_ratio": path_length / straight if goal_reached and straight > 0 else None,
+        "spl": (straight / max(path_length, straight) if straight > 0 else 1.0) if success else 0.0,
+        "min_distance_m": _finite_or_none(closest.min()),
+        "mean_distance_m": float(closest[with_peds].mean()) if with_peds.any() else None,
+        "min_wall_distance_m": _finite_or_none(d_wall.min()),
+        "intimate_fraction": float(np.sum(closest < INTIMATE_M)) / n,
+        "personal_fraction": float(np.sum((closest >= INTIMATE_M) & (closest < PERSONAL_M))) / n,
+        "social_fraction": float(np.sum((closest >= PERSONAL_M) & (closest < SOCIAL_M))) / n,
+        "space_compliance": float(np.sum(closest >= COMPLIANCE_M)) / n,
+        "near_misses": _entering_events(d_ped < NEAR_MISS_M),
+        "min_ttc_s": _finite_or_none(ttc.min()) if ttc.size else None,
+        **motion_stats(traj.robot_xy, spec.dt),
+        "path_irregularity": float(yaw_change) / path_length if path_length > 1e-9 else None,
+        "invalid_actions": int(np.sum(traj.invalid & traj.decided)),
+        "decisions": int(np.sum(traj.decided)),
+        "duration_s": duration,
+        "steps": n - 1,
+    }
+    return metrics

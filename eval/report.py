@@ -1,0 +1,170 @@
+"""`report.md` beside an evaluation's metrics.json: the tables and PNG plots.
+
+plots/{metric}.png         per-scene bars, one per policy, with 95% intervals
+plots/paths-{scene}.png    top-down paths of every episode of a scene (rows: policies, columns: seeds)
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eval.aggregate import ALL_SCENES, format_cell, markdown_tables
+from eval.results import EvalFolder, load_metrics
+from eval.trajectory import TrajectoryArrays, read_trajectory
+
+BAR_METRICS: tuple[tuple[str, str], ...] = (
+    ("success", "success rate"),
+    ("collision", "collision rate"),
+    ("min_distance_m", "minimum distance to a pedestrian (m)"),
+    ("space_compliance", "comfort: fraction of steps >= 0.5 m from everyone"),
+)
+EPISODE_COLUMNS: tuple[str, ...] = ("time_to_goal_s", "path_length_ratio", "min_distance_m",
+                                    "space_compliance", "near_misses", "min_ttc_s", "jerk_mean")
+MAX_PATH_COLUMNS = 8       # seeds shown per scene in the path plots
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_bars(groups: Sequence[Mapping[str, Any]], metric: str, label: str, path: Path) -> None:
+    """Grouped bars: scenes along x, one bar per policy, 95% intervals as error bars."""
+    plt = _pyplot()
+    policies = list(dict.fromkeys(g["policy"] for g in groups))
+    scenes = list(dict.fromkeys(g["scene"] for g in groups))
+    by = {(g["policy"], g["scene"]): g["metrics"][metric] for g in groups}
+    width = 0.8 / len(policies)
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(scenes) * max(1, len(policies)) / 2 + 2), 3.2))
+    x = np.arange(len(scenes))
+    for i, policy in enumerate(policies):
+        stats = [by.get((policy, s), {"mean": None, "ci95": None}) for s in scenes]
+        means = [np.nan if st["mean"] is None else st["mean"] for st in stats]
+        errs = [0.0 if st.get("ci95") is None else st["ci95"] for st in stats]
+        ax.bar(x + (i - (len(policies) - 1) / 2) * width, means, width, yerr=errs, capsize=3, label=policy)
+    ax.set_xticks(x, scenes, rotation=20, ha="right")
+    ax.set_ylabel(label if len(label) < 30 else metric)
+    ax.set_title(label, fontsize=9)
+    if metric in ("success", "collision", "space_compliance"):
+        ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def draw_episode(ax: Any, traj: TrajectoryArrays, episode: Mapping[str, Any], title: str) -> None:
+    """One episode from above: walls, pedestrians' tracks, the robot's path, start and goal."""
+    for x0, y0, x1, y1 in episode["walls"]:
+        ax.plot([x0, x1], [y0, y1], color="black", lw=2)
+    for j in range(traj.ped_xy.shape[1]):
+        xy = traj.ped_xy[traj.present[:, j], j]
+        if len(xy):
+            ax.plot(xy[:, 0], xy[:, 1], color="tab:gray", lw=0.8, alpha=0.7)
+            ax.plot(*xy[-1], "o", color="tab:gray", ms=3)
+    gx, gy = episode["goal"]
+    ax.add_patch(_circle((gx, gy), max(episode["goal_tolerance"], 0.1), "tab:green"))
+    ax.plot(traj.robot_xy[:, 0], traj.robot_xy[:, 1], color="tab:blue", lw=1.5)
+    ax.plot(*traj.robot_xy[0], "s", color="tab:blue", ms=4)
+    ax.set_title(title, fontsize=7)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.tick_params(labelsize=6)
+
+
+def _circle(center: tuple[float, float], radius: float, color: str) -> Any:
+    from matplotlib.patches import Circle
+
+    return Circle(center, radius, color=color, alpha=0.5)
+
+
+def plot_paths(folder: Path, rows: Sequence[Mapping[str, Any]], scene: str, path: Path) -> None:
+    """A grid of one scene's episodes: a row per policy, a column per seed (the first few)."""
+    plt = _pyplot()
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    seeds = sorted({r["seed"] for r in rows})[:MAX_PATH_COLUMNS]
+    fig, axes = plt.subplots(len(policies), len(seeds), figsize=(2.4 * len(seeds), 2.4 * len(policies)),
+                             squeeze=False)
+    by = {(r["policy"], r["seed"]): r for r in rows}
+    for i, policy in enumerate(policies):
+        for k, seed in enumerate(seeds):
+            ax = axes[i][k]
+            row = by.get((policy, seed))
+            if row is None:
+                ax.axis("off")
+                continue
+            traj = TrajectoryArrays.from_rows(read_trajectory(folder / row["trajectory"]))
+            draw_episode(ax, traj, row["episode"], f"{policy} s{seed}: {row['end']}")
+            if row["metrics"]["collision"] and row["metrics"]["first_collision_t"] is not None:
+                hit = int(np.searchsorted(traj.t, row["metrics"]["first_collision_t"] - 1e-9))
+                ax.plot(*traj.robot_xy[hit], "x", color="tab:red", ms=8, mew=2)
+    fig.suptitle(f"{scene}: robot (blue), pedestrians (grey), goal (green), collision (red x)", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def _episode_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    head = "| episode | end | " + " | ".join(EPISODE_COLUMNS) + " |"
+    lines = [head, "|---|---|" + "---|" * len(EPISODE_COLUMNS)]
+    for r in rows:
+        cells = [format_cell({"mean": r["metrics"].get(c), "ci95": None}) for c in EPISODE_COLUMNS]
+        lines.append(f"| {r['episode_id']} | {r['end']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _timing_table(folder: EvalFolder, rows: Sequence[Mapping[str, Any]]) -> str:
+    timings = folder.timings()
+    lines = ["| policy | mean decision time (ms) | wall time per episode (s) |", "|---|---|---|"]
+    for policy in dict.fromkeys(r["policy"] for r in rows):
+        ts = [timings.get(r["episode_id"], {}) for r in rows if r["policy"] == policy]
+        steps = sum(t.get("steps", 0) for t in ts)
+        decision = sum(t.get("decision_s", 0.0) for t in ts)
+        wall = [t["wall_s"] for t in ts if "wall_s" in t]
+        ms = f"{1000 * decision / steps:.1f}" if steps else "-"
+        per_episode = f"{sum(wall) / len(wall):.2f}" if wall else "-"
+        lines.append(f"| {policy} | {ms} | {per_episode} |")
+    return "\n".join(lines)
+
+
+def write_report(folder: str | Path) -> Path:
+    """Write report.md and plots/ for the evaluation folder; returns the report's path."""
+    ev = EvalFolder(folder)
+    data = load_metrics(ev.root)
+    rows, groups = data["episodes"], data["aggregate"]
+    plots = ev.root / "plots"
+    plots.mkdir(exist_ok=True)
+    per_scene = [g for g in groups if g["scene"] != ALL_SCENES]
+    cfg = data["config"]
+    parts = ["# Evaluation report", "",
+             f"Policies: {', '.join(cfg['policies'])}; scenes: {', '.join(cfg['scenes'])}; "
+             f"{cfg['episodes']} episode(s) each from seed {cfg['seed']}.", "",
+             "Cells are the mean over seeds ± the half-width of the 95% t-interval "
+             "(none with one episode). Distances are surface distances (m); definitions in `eval/metrics.py`.",
+             "", "## Summary", "", markdown_tables(groups), "## Plots", ""]
+    for metric, label in BAR_METRICS:
+        name = f"{metric}.png"
+        plot_bars(per_scene, metric, label, plots / name)
+        parts.append(f"![{label}](plots/{name})")
+    parts += ["", "## Paths", ""]
+    for scene in cfg["scenes"]:
+        scene_rows = [r for r in rows if r["scene"] == scene]
+        if scene_rows:
+            name = f"paths-{scene}.png"
+            plot_paths(ev.root, scene_rows, scene, plots / name)
+            parts.append(f"![{scene} paths](plots/{name})")
+    parts += ["", "## Episodes", "", _episode_table(rows), "",
+              "## Timing (wall clock, not part of metrics.json)", "", _timing_table(ev, rows), ""]
+    recordings = [r["recording"] for r in rows if r.get("recording")]
+    if recordings:
+        parts += ["## Recordings", "", "Open with `rerun FILE.rrd`:", "",
+                  *[f"- `{p}`" for p in recordings], ""]
+    out = ev.root / "report.md"
+    out.write_text("\n".join(parts), encoding="utf-8")
+    return out

@@ -1,0 +1,170 @@
+"""The evaluation folder: where each file goes, and `metrics.json` assembled from finished episodes.
+
+    DIR/metrics.json                   config, per-episode rows, aggregate (rebuilt by every run)
+    DIR/trajectories/{episode_id}.jsonl  per-step world-frame states (eval.trajectory)
+    DIR/episodes/{episode_id}.json     the episode's row of metrics.json plus its wall-clock timing;
+                                       written last and atomically: it marks the episode finished
+    DIR/recordings/{episode_id}.rrd    with --record
+    DIR/report.md, DIR/plots/          eval.report
+
+`metrics.json` holds nothing that depends on wall-clock time or on the number of workers,
+so an interrupted and resumed run writes the same file as an uninterrupted one.
+"""
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from eval.aggregate import aggregate
+from eval.metrics import episode_metrics
+from eval.trajectory import EpisodeSpec, read_trajectory, write_atomic
+
+METRICS_FORMAT = "autospatial-sim/metrics/v1"
+
+
+@dataclass(frozen=True)
+class EpisodeJob:
+    """One episode to run: a policy on a scene with a seed."""
+
+    policy: str          # the spec given to policy.make_policy
+    policy_name: str     # short name used in ids and tables
+    scene: str
+    seed: int
+    time_limit: float | None = None     # overrides the scene's time limit
+
+    @property
+    def episode_id(self) -> str:
+        scene = Path(self.scene).stem if self.scene.endswith(".toml") else self.scene
+        return f"{self.policy_name}-{_slug(scene)}-s{self.seed}"
+
+    def key(self) -> dict[str, Any]:
+        return {"policy": self.policy, "scene": self.scene, "seed": self.seed, "time_limit": self.time_limit}
+
+
+class EvaluationError(ValueError):
+    """An evaluation that cannot be planned or a folder that cannot be read."""
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.]+", "-", text).strip("-")
+
+
+def policy_name(spec: str) -> str:
+    """A file-name-safe short name: "oracle", or "vlm-<model folder name>" for "vlm:PATH"."""
+    kind, _, arg = spec.partition(":")
+    return _slug(kind if not arg else f"{kind}-{Path(arg.rstrip('/')).name or 'model'}") or "policy"
+
+
+def plan_episodes(policies: Sequence[str], scenes: Sequence[str], episodes: int, seed: int,
+                  time_limit: float | None = None) -> list[EpisodeJob]:
+    """Every (policy, scene, seed) episode, in a fixed order; the same seeds for every policy and
+    scene so that policies are compared on the same situations."""
+    if episodes < 1:
+        raise EvaluationError(f"--episodes must be >= 1, got {episodes}")
+    names = [policy_name(p) for p in policies]
+    clash = {n for n in names if names.count(n) > 1}
+    if clash:
+        raise EvaluationError(f"policies {', '.join(policies)} share the name(s) {', '.join(sorted(clash))}; "
+                              "give model folders distinct names")
+    if time_limit is not None and time_limit <= 0:
+        raise EvaluationError(f"--time-limit must be > 0 s, got {time_limit}")
+    if len(set(scenes)) != len(scenes):
+        raise EvaluationError(f"a scene is listed twice in {','.join(scenes)}")
+    return [EpisodeJob(p, n, s, seed + k, time_limit) for p, n in zip(policies, names) for s in scenes
+            for k in range(episodes)]
+
+
+class EvalFolder:
+    """Paths and files of one evaluation folder."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.root / "metrics.json"
+
+    def trajectory(self, episode_id: str) -> Path:
+        return self.root / "trajectories" / f"{episode_id}.jsonl"
+
+    def episode(self, episode_id: str) -> Path:
+        return self.root / "episodes" / f"{episode_id}.json"
+
+    def recording(self, episode_id: str) -> Path:
+        return self.root / "recordings" / f"{episode_id}.rrd"
+
+    def finished(self, job: EpisodeJob, record: bool = False) -> dict[str, Any] | None:
+        """The saved row of a finished episode of this job, or None when it has to be (re)run."""
+        path = self.episode(job.episode_id)
+        if not path.exists() or not self.trajectory(job.episode_id).exists():
+            return None
+        try:
+            saved = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            return None
+        if not isinstance(saved, dict) or saved.get("job") != job.key() or "row" not in saved:
+            return None        # a different run (or a damaged file) wrote this id: run it again
+        if record and not (saved["row"].get("recording") and (self.root / saved["row"]["recording"]).exists()):
+            return None
+        return saved["row"]
+
+    def save_episode(self, row: Mapping[str, Any], job: EpisodeJob, timing: Mapping[str, float]) -> None:
+        write_atomic(self.episode(job.episode_id),
+                     json.dumps({"job": job.key(), "row": row, "timing": dict(timing)}, indent=1) + "\n")
+
+    def timings(self) -> dict[str, dict[str, float]]:
+        """Wall-clock timing of every finished episode, by id (kept out of metrics.json)."""
+        out = {}
+        for path in sorted((self.root / "episodes").glob("*.json")):
+            try:
+                out[path.stem] = json.loads(path.read_text(encoding="utf-8")).get("timing", {})
+            except (OSError, json.JSONDecodeError):
+                continue
+        return out
+
+    def write_metrics(self, config: Mapping[str, Any], rows: Sequence[Mapping[str, Any]],
+                      policies: Sequence[str], scenes: Sequence[str]) -> dict[str, Any]:
+        data = {"format": METRICS_FORMAT, "config": dict(config), "episodes": list(rows),
+                "aggregate": aggregate(rows, policies, scenes)}
+        write_atomic(self.metrics_path, json.dumps(data, indent=1) + "\n")
+        return data
+
+
+def episode_row(job: EpisodeJob, spec: EpisodeSpec, rows: Sequence[Mapping[str, Any]], end: str,
+                recording: str | None) -> dict[str, Any]:
+    """The row of metrics.json for one episode."""
+    return {"episode_id": job.episode_id, "policy": job.policy_name, "policy_spec": job.policy,
+            "scene": job.scene, "seed": job.seed, "end": end,
+            "trajectory": f"trajectories/{job.episode_id}.jsonl", "recording": recording,
+            "episode": spec.to_dict(), "metrics": episode_metrics(rows, spec)}
+
+
+def load_metrics(path: str | Path) -> dict[str, Any]:
+    """Read a metrics.json (a file, or the folder holding it)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "metrics.json"
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise EvaluationError(f"{path}: cannot read ({err.strerror})") from None
+    except json.JSONDecodeError as err:
+        raise EvaluationError(f"{path}: not JSON ({err.msg})") from None
+    if data.get("format") != METRICS_FORMAT:
+        raise EvaluationError(f"{path}: field 'format' is {data.get('format')!r}, expected {METRICS_FORMAT!r}")
+    return data
+
+
+def recompute_metrics(folder: str | Path) -> list[dict[str, Any]]:
+    """Every episode's metrics recomputed from its trajectory file and the facts in metrics.json."""
+    folder = Path(folder)
+    data = load_metrics(folder)
+    out = []
+    for i, row in enumerate(data["episodes"]):
+        spec = EpisodeSpec.from_dict(row.get("episode", {}), f"{folder / 'metrics.json'}: episodes[{i}].episode")
+        out.append(episode_metrics(read_trajectory(folder / row["trajectory"]), spec))
+    return out

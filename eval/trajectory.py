@@ -1,0 +1,211 @@
+"""The per-step trajectory files of an evaluation folder and the episode facts beside them.
+
+A trajectory file (`trajectories/{episode_id}.jsonl`, SPEC section 8) holds one JSON line
+per step, world frame, metres and seconds, the state after `reset` first:
+
+    {"t": 0.1, "step": 1,
+     "robot": {"x", "y", "yaw", "v", "omega", "radius"},
+     "pedestrians": [{"id", "x", "y", "vx", "vy", "radius"}, ...],
+     "action": "move straight at normal speed", "invalid": false, "decided": true}
+
+`step`, `action`, `invalid` and `decided` are this project's additions: the action is the
+one whose command led to this state (null on the first line). What the metrics need beyond
+the steps (goal, tolerance, time limit, walls) is the episode's `EpisodeSpec`, stored in
+its row of `metrics.json` (and in `episodes/{episode_id}.json` while a run is going).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+class TrajectoryError(ValueError):
+    """A trajectory file or row that does not follow the format."""
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """The facts of one episode that the metrics need besides its steps."""
+
+    goal: tuple[float, float]
+    goal_tolerance: float
+    time_limit: float
+    dt: float
+    walls: tuple[tuple[float, float, float, float], ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["goal"] = list(self.goal)
+        data["walls"] = [list(w) for w in self.walls]
+        return data
+
+    @classmethod
+    def from_info(cls, info: Mapping[str, Any]) -> EpisodeSpec:
+        """The facts of the episode from the env's `info` dict after reset."""
+        robot = info["robot"]
+        return cls(goal=(float(robot["goal"][0]), float(robot["goal"][1])),
+                   goal_tolerance=float(robot["goal_tolerance"]), time_limit=float(info["time_limit"]),
+                   dt=float(info["dt"]), walls=tuple(tuple(float(v) for v in w) for w in info["walls"]))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "episode") -> EpisodeSpec:
+        try:
+            goal = tuple(float(v) for v in data["goal"])
+            walls = tuple(tuple(float(v) for v in w) for w in data.get("walls", ()))
+            spec = cls(goal=goal, goal_tolerance=float(data["goal_tolerance"]),
+                       time_limit=float(data["time_limit"]), dt=float(data["dt"]), walls=walls)
+        except KeyError as err:
+            raise TrajectoryError(f"{where}: missing field {err.args[0]!r}") from None
+        except (TypeError, ValueError) as err:
+            raise TrajectoryError(f"{where}: bad value ({err})") from None
+        if len(spec.goal) != 2 or any(len(w) != 4 for w in spec.walls):
+            raise TrajectoryError(f"{where}: goal must be [x, y] and walls [x0, y0, x1, y1]")
+        if spec.dt <= 0 or spec.goal_tolerance < 0 or spec.time_limit <= 0:
+            raise TrajectoryError(f"{where}: dt, time_limit must be > 0 and goal_tolerance >= 0")
+        return spec
+
+
+def step_row(info: Mapping[str, Any], output: Any | None) -> dict[str, Any]:
+    """One trajectory line from an env `info` dict (docs/ARCHITECTURE.md) and the policy output
+    whose command produced this state (None after reset)."""
+    robot = info["robot"]
+    row: dict[str, Any] = {
+        "t": round(float(info["t"]), 9),
+        "step": int(info["step"]),
+        "robot": {k: float(robot[k]) for k in ("x", "y", "yaw", "v", "omega", "radius")},
+        "pedestrians": [
+            {"id": int(p["id"]),
+             "x": float(p["world_position"][0]), "y": float(p["world_position"][1]),
+             "vx": float(p["world_velocity"][0]), "vy": float(p["world_velocity"][1]),
+             "radius": float(p["radius"])}
+            for p in info["pedestrians"]
+        ],
+        "action": None if output is None else output.action.phrase(),
+        "invalid": False if output is None else bool(output.invalid),
+        "decided": False if output is None else bool(output.decided),
+    }
+    return row
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write a file so that it either exists complete or not at all (rename is atomic)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_trajectory(path: Path, rows: Iterable[Mapping[str, Any]]) -> None:
+    write_atomic(path, "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in rows))
+
+
+def read_trajectory(path: str | Path) -> list[dict[str, Any]]:
+    """Read and check a trajectory file; errors name the file, line and field."""
+    path = Path(path)
+    rows = []
+    with open(path, encoding="utf-8") as f:
+        for lineno, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError as err:
+                raise TrajectoryError(f"{path}:{lineno}: not JSON ({err.msg})") from None
+            check_row(row, f"{path}:{lineno}")
+            rows.append(row)
+    if not rows:
+        raise TrajectoryError(f"{path}: no steps")
+    return rows
+
+
+def check_row(row: Any, where: str) -> None:
+    if not isinstance(row, dict):
+        raise TrajectoryError(f"{where}: a step must be a JSON object")
+    for key in ("t", "robot", "pedestrians"):
+        if key not in row:
+            raise TrajectoryError(f"{where}: missing field {key!r}")
+    for key in ("x", "y", "yaw", "radius"):
+        if not _is_number(row["robot"].get(key)):
+            raise TrajectoryError(f"{where}: robot.{key} must be a number")
+    for i, ped in enumerate(row["pedestrians"]):
+        for key in ("id", "x", "y", "vx", "vy", "radius"):
+            if not _is_number(ped.get(key)):
+                raise TrajectoryError(f"{where}: pedestrians[{i}].{key} must be a number")
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+@dataclass
+class TrajectoryArrays:
+    """A trajectory as arrays: N steps, M pedestrians (union of ids over the episode)."""
+
+    t: np.ndarray                 # (N,)
+    robot_xy: np.ndarray          # (N, 2)
+    robot_yaw: np.ndarray         # (N,)
+    robot_v: np.ndarray           # (N,) signed forward speed
+    robot_radius: np.ndarray      # (N,)
+    ped_ids: list[int]            # (M,)
+    ped_xy: np.ndarray            # (N, M, 2), NaN where the pedestrian is absent
+    ped_vel: np.ndarray           # (N, M, 2)
+    ped_radius: np.ndarray        # (N, M)
+    present: np.ndarray           # (N, M) bool
+    invalid: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))   # (N,)
+    decided: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))   # (N,)
+
+    @classmethod
+    def from_rows(cls, rows: Sequence[Mapping[str, Any]]) -> TrajectoryArrays:
+        n = len(rows)
+        if n == 0:
+            raise TrajectoryError("a trajectory needs at least one step")
+        ids = sorted({int(p["id"]) for r in rows for p in r["pedestrians"]})
+        col = {pid: j for j, pid in enumerate(ids)}
+        m = len(ids)
+        ped_xy = np.full((n, m, 2), np.nan)
+        ped_vel = np.zeros((n, m, 2))
+        ped_radius = np.zeros((n, m))
+        present = np.zeros((n, m), bool)
+        for i, r in enumerate(rows):
+            for p in r["pedestrians"]:
+                j = col[int(p["id"])]
+                ped_xy[i, j] = (p["x"], p["y"])
+                ped_vel[i, j] = (p["vx"], p["vy"])
+                ped_radius[i, j] = p["radius"]
+                present[i, j] = True
+        t = np.array([float(r["t"]) for r in rows])
+        if n > 1 and np.any(np.diff(t) <= 0):
+            raise TrajectoryError("step times must increase")
+        return cls(
+            t=t,
+            robot_xy=np.array([(r["robot"]["x"], r["robot"]["y"]) for r in rows], float),
+            robot_yaw=np.array([float(r["robot"]["yaw"]) for r in rows]),
+            robot_v=np.array([float(r["robot"].get("v", 0.0)) for r in rows]),
+            robot_radius=np.array([float(r["robot"]["radius"]) for r in rows]),
+            ped_ids=ids, ped_xy=ped_xy, ped_vel=ped_vel, ped_radius=ped_radius, present=present,
+            invalid=np.array([bool(r.get("invalid", False)) for r in rows]),
+            decided=np.array([bool(r.get("decided", False)) for r in rows]),
+        )
+
+    def head(self, k: int) -> TrajectoryArrays:
+        """The first k steps."""
+        return TrajectoryArrays(
+            t=self.t[:k], robot_xy=self.robot_xy[:k], robot_yaw=self.robot_yaw[:k],
+            robot_v=self.robot_v[:k], robot_radius=self.robot_radius[:k], ped_ids=self.ped_ids,
+            ped_xy=self.ped_xy[:k], ped_vel=self.ped_vel[:k], ped_radius=self.ped_radius[:k],
+            present=self.present[:k], invalid=self.invalid[:k], decided=self.decided[:k])

@@ -1,0 +1,231 @@
+"""Each closed-loop metric on a hand-built trajectory whose answer is known."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from eval.aggregate import aggregate, markdown_tables, summarize
+from eval.metrics import episode_metrics
+from eval.trajectory import EpisodeSpec, TrajectoryError, read_trajectory, write_trajectory
+
+
+def make_rows(robot_xy, dt=0.1, yaw=None, v=None, peds=(), robot_radius=0.3, invalid=None):
+    """Trajectory rows; peds: list of (id, positions (N, 2), velocities (N, 2), radius)."""
+    robot_xy = np.asarray(robot_xy, float)
+    n = len(robot_xy)
+    yaw = np.zeros(n) if yaw is None else np.broadcast_to(yaw, (n,))
+    v = np.zeros(n) if v is None else np.broadcast_to(v, (n,))
+    rows = []
+    for k in range(n):
+        rows.append({
+            "t": round(k * dt, 9), "step": k,
+            "robot": {"x": robot_xy[k, 0], "y": robot_xy[k, 1], "yaw": float(yaw[k]),
+                      "v": float(v[k]), "omega": 0.0, "radius": robot_radius},
+            "pedestrians": [{"id": pid, "x": float(pos[k][0]), "y": float(pos[k][1]),
+                             "vx": float(vel[k][0]), "vy": float(vel[k][1]), "radius": r}
+                            for pid, pos, vel, r in peds],
+            "action": None if k == 0 else "move straight at normal speed",
+            "invalid": bool(invalid[k]) if invalid is not None else False,
+            "decided": k > 0,
+        })
+    return rows
+
+
+def spec(goal=(100.0, 0.0), tol=0.3, time_limit=60.0, dt=0.1, walls=()):
+    return EpisodeSpec(goal=goal, goal_tolerance=tol, time_limit=time_limit, dt=dt, walls=walls)
+
+
+def still(n, x, y):
+    return np.tile([x, y], (n, 1)), np.zeros((n, 2))
+
+
+def line_x(n, dt=0.1, speed=1.0):
+    return np.stack([np.arange(n) * dt * speed, np.zeros(n)], axis=1)
+
+
+def test_collision_at_known_step_and_per_pedestrian():
+    n = 80
+    pos, vel = still(n, 5.05, 0.0)         # touches when x > 5.05 - 0.6 = 4.45: x = 4.5 at step 45
+    far_pos, far_vel = still(n, 0.0, 9.0)
+    m = episode_metrics(make_rows(line_x(n), peds=[(7, pos, vel, 0.3), (8, far_pos, far_vel, 0.3)]),
+                        spec())
+    assert m["collision"] is True and m["success"] is False
+    assert m["first_collision_t"] == pytest.approx(4.5)
+    assert m["pedestrian_collisions"] == 1 and m["collided_pedestrians"] == [7]
+    assert m["wall_collision"] is False
+    assert m["min_distance_m"] == pytest.approx(0.05 - 0.6)    # closest at x = 5.0
+
+
+def test_surface_distance_minimum_and_mean():
+    n = 101                                   # robot from x=0 to x=10 along y=0
+    pos, vel = still(n, 5.0, 2.0)
+    m = episode_metrics(make_rows(line_x(n), peds=[(1, pos, vel, 0.25)]), spec())
+    assert m["min_distance_m"] == pytest.approx(2.0 - 0.3 - 0.25)   # surface, not centre-to-centre
+    assert m["collision"] is False
+    m_still = episode_metrics(make_rows(np.zeros((5, 2)), peds=[(1, *still(5, 3.0, 0.0), 0.2)]), spec())
+    assert m_still["mean_distance_m"] == pytest.approx(2.5)
+    assert m_still["min_distance_m"] == pytest.approx(2.5)
+
+
+def test_path_length_ratio_and_spl_stop_at_the_goal():
+    leg1 = np.stack([np.linspace(0, 3, 31), np.zeros(31)], axis=1)
+    leg2 = np.stack([np.full(40, 3.0), np.linspace(0.1, 4, 40)], axis=1)
+    beyond = np.stack([np.full(10, 3.0), 4 + np.linspace(0.1, 1, 10)], axis=1)  # after the goal
+    path = np.vstack([leg1, leg2, beyond])
+    m = episode_metrics(make_rows(path), spec(goal=(3.0, 4.0), tol=0.0))
+    assert m["goal_reached"] and m["success"]
+    assert m["path_length_m"] == pytest.approx(7.0)
+    assert m["path_length_ratio"] == pytest.approx(7.0 / 5.0)
+    assert m["spl"] == pytest.approx(5.0 / 7.0)
+    assert m["time_to_goal_s"] == pytest.approx(7.0)           # 70 steps of 0.1 s
+    assert m["steps"] == 70 and m["timeout"] is False
+
+
+def test_ratio_uses_distance_to_the_goal_region():
+    m = episode_metrics(make_rows(line_x(101)), spec(goal=(10.5, 0.0), tol=0.5))
+    assert m["path_length_m"] == pytest.approx(10.0)
+    assert m["path_length_ratio"] == pytest.approx(1.0)
+    assert m["spl"] == pytest.approx(1.0)
+
+
+def test_path_length_ignores_yaw():
+    yaw = np.linspace(0, 6 * math.pi, 20)                       # spinning in place
+    m = episode_metrics(make_rows(np.zeros((20, 2)), yaw=yaw), spec())
+    assert m["path_length_m"] == 0.0 and m["path_irregularity"] is None
+
+
+@pytest.mark.parametrize("dt", [0.1, 0.05])
+def test_jerk_of_a_cubic_path_has_the_time_step_divided_out(dt):
+    n = int(round(4.0 / dt)) + 1
+    t = np.arange(n) * dt
+    path = np.stack([0.5 * t**3, np.zeros(n)], axis=1)           # jerk = 3 m/s^3 everywhere
+    m = episode_metrics(make_rows(path, dt=dt), spec(dt=dt))
+    assert m["jerk_min"] == pytest.approx(3.0) and m["jerk_max"] == pytest.approx(3.0)
+    assert m["jerk_mean"] == pytest.approx(3.0)
+    assert m["speed_mean"] == pytest.approx(0.5 * 4.0**3 / 4.0)   # path length / duration
+    assert m["accel_max"] == pytest.approx(3.0 * (4.0 - dt))       # second difference = a(t + dt)
+
+
+def test_time_in_proxemic_zones_compliance_and_near_miss_events():
+    gaps = [0.2, 0.3, 0.45, 0.6, 1.1, 1.2, 3.0, 3.6, 5.0, 0.1]    # radii 0: surface = gap
+    n = len(gaps)
+    pos = np.stack([gaps, np.zeros(n)], axis=1)
+    rows = make_rows(np.zeros((n, 2)), robot_radius=0.0, peds=[(3, pos, np.zeros((n, 2)), 0.0)])
+    m = episode_metrics(rows, spec())
+    assert m["intimate_fraction"] == pytest.approx(3 / 10)      # 0.2, 0.3, 0.1
+    assert m["personal_fraction"] == pytest.approx(3 / 10)      # 0.45, 0.6, 1.1
+    assert m["social_fraction"] == pytest.approx(2 / 10)        # 1.2, 3.0 (3.6 is public)
+    assert m["space_compliance"] == pytest.approx(6 / 10)       # d >= 0.5
+    assert m["near_misses"] == 2                                # entered at step 0 and at step 9
+
+
+def test_zones_use_the_closest_pedestrian_and_empty_steps_are_public():
+    n = 4
+    near = np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0]])
+    far = np.array([[0.0, 2.0]] * n)
+    rows = make_rows(np.zeros((n, 2)), robot_radius=0.0,
+                     peds=[(1, near, np.zeros((n, 2)), 0.0), (2, far, np.zeros((n, 2)), 0.0)])
+    rows[3]["pedestrians"] = []                                 # nobody at the last step
+    m = episode_metrics(rows, spec())
+    assert m["personal_fraction"] == pytest.approx(3 / 4)
+    assert m["social_fraction"] == 0.0
+    assert m["space_compliance"] == 1.0
+    assert m["mean_distance_m"] == pytest.approx(1.0)
+
+
+def test_time_to_collision_in_seconds_head_on():
+    n = 11
+    robot = line_x(n)                                           # 1 m/s along +x
+    ped_pos = np.stack([10.0 - np.arange(n) * 0.1, np.zeros(n)], axis=1)
+    ped_vel = np.tile([-1.0, 0.0], (n, 1))
+    m = episode_metrics(make_rows(robot, v=1.0, peds=[(1, ped_pos, ped_vel, 0.3)]), spec())
+    # the surface gap 10 - 0.6 closes at 2 m/s: 4.7 s at t=0, 3.7 s at the last step (t = 1.0)
+    assert m["min_ttc_s"] == pytest.approx(3.7)
+    assert m["collision"] is False
+
+
+def test_time_to_collision_uses_the_robot_heading_and_misses_give_none():
+    n = 3
+    ped_pos, ped_vel = still(n, -5.0, 0.0)                      # behind the robot
+    forward = episode_metrics(make_rows(np.zeros((n, 2)), v=1.0, peds=[(1, ped_pos, ped_vel, 0.2)]),
+                              spec())
+    assert forward["min_ttc_s"] is None                          # moving away
+    backward = episode_metrics(make_rows(np.zeros((n, 2)), yaw=math.pi, v=1.0,
+                                         peds=[(1, ped_pos, ped_vel, 0.2)]), spec())
+    assert backward["min_ttc_s"] == pytest.approx(5.0 - 0.5)
+
+
+def test_wall_collision_uses_point_to_segment_distance():
+    n = 31                                                      # x from 0 to 3
+    walls = [(3.25, -1.0, 3.25, 1.0), (0.0, 5.0, 1.0, 5.0)]
+    m = episode_metrics(make_rows(line_x(n)), spec(walls=walls))
+    assert m["wall_collision"] is True and m["collision"] is True
+    assert m["pedestrian_collisions"] == 0
+    assert m["first_collision_t"] == pytest.approx(3.0)         # 3.25 - 3.0 - 0.3 < 0 at x=3.0
+    assert m["min_wall_distance_m"] == pytest.approx(0.25 - 0.3)
+    # beside the segment's end the distance is to the end point, not to the infinite line
+    side = episode_metrics(make_rows(np.array([[3.25 + 0.3, 1.5]] * 2)), spec(walls=walls[:1]))
+    assert side["min_wall_distance_m"] == pytest.approx(math.hypot(0.3, 0.5) - 0.3)
+
+
+def test_timeout_and_path_irregularity():
+    n = 101
+    yaw = np.concatenate([np.zeros(50), np.full(51, math.pi / 2)])
+    m = episode_metrics(make_rows(line_x(n), yaw=yaw), spec(time_limit=10.0))
+    assert m["timeout"] is True and m["success"] is False and m["goal_reached"] is False
+    assert m["time_to_goal_s"] is None and m["spl"] == 0.0 and m["path_length_ratio"] is None
+    assert m["path_irregularity"] == pytest.approx((math.pi / 2) / 10.0)
+    early = episode_metrics(make_rows(line_x(50)), spec(time_limit=10.0))
+    assert early["timeout"] is False                            # ended before the limit
+
+
+def test_yaw_wraps_around_pi():
+    yaw = [math.pi - 0.05, -math.pi + 0.05]                     # 0.1 rad, not 2*pi - 0.1
+    m = episode_metrics(make_rows(line_x(2), yaw=np.array(yaw)), spec())
+    assert m["path_irregularity"] == pytest.approx(0.1 / 0.1)
+
+
+def test_invalid_actions_count_decisions_only():
+    invalid = [False, True, True, False, True]
+    rows = make_rows(line_x(5), invalid=invalid)
+    rows[2]["decided"] = False                                  # a held decision counts once
+    m = episode_metrics(rows, spec())
+    assert m["invalid_actions"] == 2 and m["decisions"] == 3
+
+
+def test_trajectory_round_trip_and_errors_name_the_place(tmp_path):
+    rows = make_rows(line_x(3), peds=[(1, *still(3, 2.0, 0.0), 0.3)])
+    path = tmp_path / "ep.jsonl"
+    write_trajectory(path, rows)
+    assert read_trajectory(path) == json.loads(json.dumps(rows))
+    bad = dict(rows[1], robot={k: v for k, v in rows[1]["robot"].items() if k != "yaw"})
+    path.write_text(json.dumps(rows[0]) + "\n" + json.dumps(bad) + "\n")
+    with pytest.raises(TrajectoryError, match=r"ep.jsonl:2: robot.yaw"):
+        read_trajectory(path)
+    with pytest.raises(TrajectoryError, match="goal_tolerance"):
+        EpisodeSpec.from_dict({"goal": [0, 0], "time_limit": 1, "dt": 0.1}, "metrics.json episodes[3]")
+
+
+def test_summarize_uses_the_t_interval():
+    s = summarize([1.0, 2.0, 3.0, None])
+    assert s["n"] == 3 and s["mean"] == pytest.approx(2.0)
+    assert s["ci95"] == pytest.approx(4.302652729 / math.sqrt(3))
+    assert summarize([True, False]) ["mean"] == 0.5
+    assert summarize([5.0]) == {"mean": 5.0, "ci95": None, "n": 1}
+    assert summarize([None])["mean"] is None
+
+
+def test_aggregate_puts_policies_side_by_side():
+    def row(policy, scene, success):
+        return {"policy": policy, "scene": scene, "metrics": {"success": success}}
+    eps = [row("oracle", "a", True), row("oracle", "a", True), row("straight", "a", False),
+           row("straight", "a", True), row("oracle", "b", True), row("straight", "b", False)]
+    groups = aggregate(eps, ["oracle", "straight"], ["a", "b"])
+    by = {(g["policy"], g["scene"]): g for g in groups}
+    assert by["straight", "a"]["metrics"]["success"]["mean"] == 0.5
+    assert by["straight", "all"]["metrics"]["success"]["mean"] == pytest.approx(1 / 3)
+    assert by["oracle", "all"]["episodes"] == 3
+    table = markdown_tables(groups, metrics=["success"])
+    assert "| metric | oracle | straight |" in table
+    assert "| success | 1 ± 0 | 0.5 ± 6.4 |" in table             # t(1) = 12.71, se = 0.5
