@@ -11,9 +11,11 @@ Quirks of pysocialforce 1.1.2 handled here:
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .scene import SceneInstance, sample_point
 
@@ -44,26 +46,44 @@ def import_pysocialforce():
 
 ARRIVAL_DISTANCE = 0.5  # pysocialforce stops an agent within 0.5 m of its goal
 ROBOT_REPULSION = 4.0        # m/s^2 at contact
-ROBOT_REPULSION_RANGE = 0.6  # m, decay length of the surface distance
+ROBOT_REPULSION_RANGE = 0.6  # m, decay length of the (anticipated) surface distance
+ROBOT_LOOKAHEAD = 1.0        # s: people avoid where the robot is heading, not only where it is
 
 
 class RobotRepulsion:
-    """Extra push away from the robot's surface: pysocialforce sees the robot as just another
-    0.35 m agent, which lets pedestrians brush past it; people give a machine more room."""
+    """How pedestrians react to the robot, as one more pysocialforce force.
+
+    An elliptical repulsion (after Helbing's social force): the ellipse has the robot's relative
+    displacement over the look-ahead as its axis, so a robot driving at someone is avoided early
+    and one driving away barely at all. Half strength for a robot behind the pedestrian.
+    """
 
     def __init__(self, crowd: "Crowd"):
         self.crowd = crowd
 
     def get_force(self) -> np.ndarray:
-        state = self.crowd.sim.peds.state
-        away = state[:-1, 0:2] - state[-1, 0:2]
-        dist = np.sqrt((away * away).sum(axis=1)) + 1e-9
-        gap = np.maximum(dist - self.crowd.radius - self.crowd.robot_radius, 0.0)
-        facing = -(state[:-1, 2:4] * away).sum(axis=1)  # > 0 when walking towards the robot
-        weight = np.where(facing > -0.17 * dist * np.sqrt((state[:-1, 2:4] ** 2).sum(axis=1)), 1.0, 0.5)
-        force = np.zeros((len(state), 2))
-        force[:-1] = away * (weight * ROBOT_REPULSION * np.exp(-gap / ROBOT_REPULSION_RANGE) / dist)[:, None]
-        return force
+        c = self.crowd
+        return _robot_repulsion(c.positions, c.velocities, c.robot_xy, c.robot_velocity, c.radius + c.robot_radius)
+
+
+@njit(cache=True)
+def _robot_repulsion(pos, vel, robot_xy, robot_vel, contact):
+    force = np.zeros((len(pos), 2))
+    for i in range(len(pos)):
+        dx, dy = pos[i, 0] - robot_xy[0], pos[i, 1] - robot_xy[1]
+        yx = (robot_vel[0] - vel[i, 0]) * ROBOT_LOOKAHEAD  # relative displacement over the look-ahead
+        yy = (robot_vel[1] - vel[i, 1]) * ROBOT_LOOKAHEAD
+        nd = math.hypot(dx, dy) + 1e-9
+        ndm = math.hypot(dx - yx, dy - yy) + 1e-9
+        b = 0.5 * math.sqrt(max((nd + ndm) ** 2 - yx * yx - yy * yy, 0.0))  # semi-minor axis
+        ux, uy = dx / nd + (dx - yx) / ndm, dy / nd + (dy - yy) / ndm
+        nu = math.hypot(ux, uy) + 1e-9
+        speed = math.hypot(vel[i, 0], vel[i, 1])
+        behind = vel[i, 0] * dx + vel[i, 1] * dy > 0.17 * nd * speed  # robot outside ~200 deg of view
+        weight = (0.5 if behind else 1.0) * ROBOT_REPULSION * math.exp(-max(b - contact, 0.0) / ROBOT_REPULSION_RANGE)
+        force[i, 0] = ux / nu * weight
+        force[i, 1] = uy / nu * weight
+    return force
 
 
 @dataclass
@@ -74,7 +94,7 @@ class Arrival:
 
 
 class Crowd:
-    """N pedestrians (+ the robot as an extra agent when they react to it)."""
+    """N pedestrians; with `react_to_robot` they also feel `RobotRepulsion`."""
 
     def __init__(self, instance: SceneInstance, dt: float, rng: np.random.Generator):
         psf = import_pysocialforce()
@@ -94,6 +114,7 @@ class Crowd:
         self.radius = spec.pedestrian_radius
         self.robot_radius = spec.robot.radius
         self.walked = np.zeros(n)  # distance walked, drives the gait phase
+        self.robot_xy, self.robot_velocity = np.asarray(instance.robot_start, float), np.zeros(2)
 
         pos = np.array([s.position for s in starts], float).reshape(-1, 2)
         goal = np.array([s.goal for s in starts], float).reshape(-1, 2)
@@ -103,8 +124,6 @@ class Crowd:
         norm = np.linalg.norm(direction, axis=1, keepdims=True)
         vel = np.where(norm > 1e-9, direction / np.maximum(norm, 1e-9), 0.0) * speed[:, None]
         state = np.hstack([pos, vel, goal])
-        if self.react_to_robot:  # the robot is the last agent; its row is overwritten every step
-            state = np.vstack([state, [*instance.robot_start, 0, 0, *instance.robot_start]])
         members: dict[int, list[int]] = {}
         for i, g in enumerate(self.groups):
             if g is not None:
@@ -114,14 +133,14 @@ class Crowd:
         self.sim = psf.Simulator(state, groups=list(members.values()), obstacles=obstacles)
         peds = self.sim.peds
         peds.step_width = dt
-        preferred = np.append(speed, 1.0) if self.react_to_robot else speed
-        peds.initial_speeds = preferred / peds.max_speed_multiplier
-        peds.max_speeds = preferred.copy()
+        peds.initial_speeds = speed / peds.max_speed_multiplier
+        peds.max_speeds = speed.copy()
         peds.ped_states.clear()  # the library keeps every past state; we keep our own history
         peds.group_states.clear()
         if self.react_to_robot:
             self.sim.forces.append(RobotRepulsion(self))
         self._bind_views()
+        self.speeds = np.sqrt((self.velocities * self.velocities).sum(axis=1))
 
     @property
     def n(self) -> int:
@@ -134,24 +153,14 @@ class Crowd:
         self.positions, self.velocities, self.goals = rows[:, 0:2], rows[:, 2:4], rows[:, 4:6]
 
     def step(self, robot_xy: np.ndarray, robot_velocity: np.ndarray) -> list[Arrival]:
-        if self.sim.peds.state is not self._state:
-            self._bind_views()
-        state = self._state
-        if self.react_to_robot:
-            state[-1, 0:2] = robot_xy
-            state[-1, 2:4] = robot_velocity
-            state[-1, 4:6] = robot_xy + robot_velocity * 10.0
-        before = self.positions.copy()
+        self.robot_xy, self.robot_velocity = robot_xy, robot_velocity  # read by RobotRepulsion
         self.sim.step_once()
         if self.sim.peds.state is not self._state:
             self._bind_views()
-            state = self._state
-        if self.react_to_robot:  # the robot moves by its own dynamics, not by forces
-            state[-1, 0:2] = robot_xy
-            state[-1, 2:4] = robot_velocity
         self.t += self.dt
-        moved = self.positions - before
-        self.walked += np.sqrt((moved * moved).sum(axis=1))
+        # the library moves each agent by exactly velocity x step width
+        self.speeds = np.sqrt((self.velocities * self.velocities).sum(axis=1))
+        self.walked += self.speeds * self.dt
         # the library keeps a copy of every state; drop it so long episodes stay flat in memory
         self.sim.peds.ped_states.clear()
         self.sim.peds.group_states.clear()

@@ -104,8 +104,7 @@ class SocialNavEnv(gym.Env):
                 if arrival.new_id is not None:
                     self.world.restyle(arrival.index, self._looks_rng)
         vel = self.crowd.velocities
-        moving = (vel * vel).sum(axis=1) > FACING_MIN_SPEED**2
-        self.facing = np.where(moving, np.arctan2(vel[:, 1], vel[:, 0]), self.facing)
+        self.facing = np.where(self.crowd.speeds > FACING_MIN_SPEED, np.arctan2(vel[:, 1], vel[:, 0]), self.facing)
         self.t += self.dt
         self.steps += 1
 
@@ -148,8 +147,7 @@ class SocialNavEnv(gym.Env):
         boxes: list = [None] * n
         visible = np.zeros(n)
         if self.world:
-            moving = (crowd.velocities**2).sum(axis=1) > FACING_MIN_SPEED**2
-            self.world.set_pedestrians(crowd.positions, self.facing, crowd.walked, moving)
+            self.world.set_pedestrians(crowd.positions, self.facing, crowd.walked, crowd.speeds > FACING_MIN_SPEED)
             self._image, mask = self.world.render(T_wc)
             boxes = self.world.boxes(mask)
             visible = self.world.visible_fractions(T_wc, crowd.positions, crowd.radius)

@@ -53,14 +53,11 @@ def raw_render(env):
     return lambda: client.getCameraImage(cam.width, cam.height, view, proj, renderer=p.ER_TINY_RENDERER)
 
 
-def raw_sfm(env, with_robot_agent: bool = False):
-    """pysocialforce alone on the env's pedestrians (optionally plus the robot as one more agent,
-    which is how the env lets pedestrians react to the robot)."""
+def raw_sfm(env):
+    """pysocialforce alone on the env's pedestrians."""
     psf = import_pysocialforce()
     c = env.crowd
     state = np.hstack([c.positions, c.velocities, c.goals]).copy()
-    if with_robot_agent:
-        state = np.vstack([state, [0.0, 0.0, 0.3, 0.0, 30.0, 0.0]])
     segs = env.scene.obstacle_segments
     sim = psf.Simulator(state, groups=[], obstacles=[(a, c_, b, d) for a, b, c_, d in segs] or None)
     sim.peds.step_width = env.dt
@@ -78,7 +75,6 @@ def main() -> None:
                      *interleaved_rates(step, raw_render(env), n if w == 320 else n // 3)))
     env, step = make(camera=False)
     rows.append(("env without rendering", "raw pysocialforce step", *interleaved_rates(step, raw_sfm(env), n * 10)))
-    rows.append(("env without rendering", "raw psf, + robot as agent", *interleaved_rates(step, raw_sfm(env, True), n * 10)))
     print(f"{'measurement':<28}{'steps/s':>10}   {'reference':<28}{'steps/s':>10}{'ratio':>8}")
     for name, ref_name, ours, ref in rows:
         print(f"{name:<28}{ours:>10.1f}   {ref_name:<28}{ref:>10.1f}{ours / ref:>8.2f}")
