@@ -150,7 +150,7 @@ class SocialNavEnv(gym.Env):
             self.world.set_pedestrians(crowd.positions, self.facing, crowd.walked, crowd.speeds > FACING_MIN_SPEED)
             self._image, mask = self.world.render(T_wc)
             boxes = self.world.boxes(mask)
-            visible = self.world.visible_fractions(T_wc, crowd.positions, crowd.radius)
+            visible = self.world.visible_fractions(T_wc, crowd.positions)
         R = rotation_2d(robot.yaw)  # robot -> world; row vectors times R go world -> robot
         xy = np.array([robot.x, robot.y])
         pos_r, vel_r = (crowd.positions - xy) @ R, crowd.velocities @ R

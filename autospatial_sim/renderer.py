@@ -16,16 +16,15 @@ import pybullet as p
 import pybullet_data
 from pybullet_utils import bullet_client
 
+from . import visibility
 from .bodies import BODY_TYPES, random_style
+from .geometry import box_segments
 from .quiet import quiet_native_output
 from .camera import CameraConfig, project, projection_matrix, view_matrix
 from .scene import SceneSpec
 
 WALL_COLOR = (0.78, 0.74, 0.68, 1.0)
 PROP_COLOR = (0.45, 0.33, 0.22, 1.0)
-# where the visibility rays aim on a body: fractions of the height x fractions of the radius sideways
-RAY_HEIGHTS = np.array([0.08, 0.25, 0.42, 0.58, 0.75, 0.92])
-RAY_SIDES = np.array([-0.6, 0.0, 0.6])
 
 
 def egl_available() -> bool:
@@ -54,7 +53,7 @@ class WorldRenderer:
             self.client.loadPlugin(plugin, "_eglRendererPlugin")
         self._projection = projection_matrix(camera)
         self.bodies: list = []
-        self._first_uid, self._uids = 0, np.zeros(0, int)
+        self._first_uid = 0
 
     def close(self) -> None:
         try:
@@ -75,10 +74,17 @@ class WorldRenderer:
             self._box(prop["center"], prop["size"], math.radians(prop["yaw_deg"]), PROP_COLOR)
         body_type = BODY_TYPES[spec.body]
         self.bodies = [body_type(c, random_style(rng)) for _ in range(n_pedestrians)]
+        self._heights = np.array([b.height for b in self.bodies])
+        faces = [np.asarray(spec.walls, float).reshape(-1, 4)]
+        heights = [np.asarray(spec.wall_heights, float)]
+        for prop in spec.props:
+            faces.append(box_segments(prop["center"], prop["size"][:2], math.radians(prop["yaw_deg"])))
+            heights.append(np.full(4, float(prop["size"][2])))
+        self._faces, self._face_heights = np.vstack(faces), np.concatenate(heights)
         # pedestrians are created last, so their body ids are one contiguous run
-        self._first_uid = self.bodies[0].uid if self.bodies else 0
-        self._uids = np.array([b.uid for b in self.bodies])
-        assert np.array_equal(self._uids, self._first_uid + np.arange(len(self.bodies)))
+        ids = [b.uid for b in self.bodies]
+        self._first_uid = ids[0] if ids else 0
+        assert ids == list(range(self._first_uid, self._first_uid + len(ids)))
 
     def _box(self, center, size, yaw, color) -> int:
         half = [size[0] / 2, size[1] / 2, size[2] / 2]
@@ -88,7 +94,7 @@ class WorldRenderer:
                                            p.getQuaternionFromEuler([0, 0, yaw]))
 
     def restyle(self, index: int, rng: np.random.Generator) -> None:
-        """A replaced pedestrian is a new person: new clothes."""
+        """A replaced pedestrian is a new person: new clothes (the body keeps its height)."""
         self.bodies[index].apply_style(random_style(rng))
 
     # ---------------------------------------------------------------- per step
@@ -124,34 +130,17 @@ class WorldRenderer:
             out[k] = [int(c0 + xs[0]), int(rows[0]), int(c0 + xs[-1] + 1), int(rows[-1] + 1)]
         return out
 
-    def visible_fractions(self, T_world_camera: np.ndarray, positions: np.ndarray, radius: float) -> np.ndarray:
-        """Fraction of sample points on each body that are in view and not hidden by anything else.
-
-        Rays go from the lens to points spread over the body; a point counts as seen when the ray
-        reaches it, or first hits this same pedestrian.
-        """
+    def visible_fractions(self, T_world_camera: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """Fraction of sample points on each body that are in the image and not hidden (see visibility)."""
         n = len(self.bodies)
         if n == 0:
             return np.zeros(0)
         cam = self.camera
         eye = T_world_camera[:3, 3]
-        heights = np.array([b.height for b in self.bodies])
-        to_ped = positions - eye[:2]
-        side = np.stack([-to_ped[:, 1], to_ped[:, 0]], axis=1) / np.maximum(np.linalg.norm(to_ped, axis=1), 1e-9)[:, None]
-        lateral = positions[:, None, :] + side[:, None, :] * (RAY_SIDES * radius)[None, :, None]  # (n, S, 2)
-        z = heights[:, None] * RAY_HEIGHTS[None, :]  # (n, H)
-        pts = np.concatenate([
-            np.broadcast_to(lateral[:, None, :, :], (n, len(RAY_HEIGHTS), len(RAY_SIDES), 2)),
-            np.broadcast_to(z[:, :, None, None], (n, len(RAY_HEIGHTS), len(RAY_SIDES), 1))], axis=3).reshape(-1, 3)
-        uv, depth = project(pts, T_world_camera, cam.K)
-        in_view = (depth > cam.near) & (depth < cam.far) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) \
-            & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
-        owner = np.repeat(np.arange(n), len(RAY_HEIGHTS) * len(RAY_SIDES))
-        seen = np.zeros(len(pts), bool)
-        idx = np.flatnonzero(in_view)
-        if len(idx):
-            hits = self.client.rayTestBatch([eye.tolist()] * len(idx), pts[idx].tolist())
-            hit_uid = np.array([h[0] for h in hits])
-            reached = np.array([h[2] for h in hits]) > 0.999
-            seen[idx] = (hit_uid < 0) | (hit_uid == self._uids[owner[idx]]) | reached
-        return seen.reshape(n, -1).mean(axis=1)
+        pts = visibility.sample_points(eye, positions, self._heights)
+        uv, depth = project(pts.reshape(-1, 3), T_world_camera, cam.K)
+        in_view = ((depth > cam.near) & (depth < cam.far) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width)
+                   & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)).reshape(pts.shape[:2])
+        hidden = visibility.blocked_by_bodies(eye, pts, positions, self._heights)
+        hidden |= visibility.blocked_by_walls(eye, pts, self._faces, self._face_heights)
+        return (in_view & ~hidden).mean(axis=1)

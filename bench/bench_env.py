@@ -48,9 +48,11 @@ def make(**kw):
 
 
 def raw_render(env):
+    """getCameraImage alone, of the same world from the same (current) camera pose."""
     cam, client = env.camera, env.world.client
-    view, proj = view_matrix(env.camera_pose()), projection_matrix(cam)
-    return lambda: client.getCameraImage(cam.width, cam.height, view, proj, renderer=p.ER_TINY_RENDERER)
+    proj = projection_matrix(cam)
+    return lambda: client.getCameraImage(cam.width, cam.height, view_matrix(env.camera_pose()), proj,
+                                         renderer=p.ER_TINY_RENDERER)
 
 
 def raw_sfm(env):
