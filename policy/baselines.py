@@ -1,0 +1,222 @@
+"""Baseline policies that read the ground truth in ``info``: oracle planner, straight-to-goal, social force.
+
+All three use the :class:`~policy.base.Policy` interface of the VLM, so the evaluation treats
+them alike. The oracle's choice is also the automatic round-2 action of the generated dataset.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from policy.actions import ALL_ACTIONS, Action
+from policy.base import Decision, Policy, baseline_decision
+from policy.controller import ActionController
+from policy.groundtruth import FrameTruth, frame_truth, point_segment_distance
+
+
+def goal_heading(goal: np.ndarray, slight_deg: float = 10.0, full_deg: float = 35.0) -> str:
+    """The vocabulary heading that points the robot towards a robot-frame goal."""
+    bearing = math.degrees(math.atan2(goal[1], goal[0]))
+    side = "left" if bearing > 0 else "right"
+    if abs(bearing) < slight_deg:
+        return "straight"
+    return f"slightly_{side}" if abs(bearing) < full_deg else side
+
+
+class StraightPolicy(Policy):
+    """Heads for the goal and ignores everyone: normal speed, slow within ``slow_radius`` of the goal."""
+
+    name = "straight"
+
+    def __init__(self, slow_radius: float = 1.0, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.slow_radius = float(slow_radius)
+
+    def decide(self, observation: Mapping[str, Any], info: Mapping[str, Any]) -> Decision:
+        goal = frame_truth(observation, info).goal
+        speed = "slow" if np.linalg.norm(goal) < self.slow_radius else "normal"
+        return baseline_decision(Action(goal_heading(goal), speed))
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Weights and horizons of the oracle's sampling planner (SI units)."""
+
+    horizon_s: float = 3.0  # each action is rolled out this long
+    commit_s: float = 1.0  # the action is held this long, then the rollout steers to the goal
+    step_s: float = 0.2
+    comfort_m: float = 0.6  # surface clearance below which the proximity cost grows
+    w_collision: float = 100.0
+    w_proximity: float = 20.0
+    w_progress: float = 1.0
+    w_heading: float = 0.3  # end heading away from the goal (per rad)
+    w_switch: float = 0.05  # hysteresis against chattering between near-equal actions
+    discount: float = 0.9  # per second: near-term risk counts more
+
+
+class OraclePolicy(Policy):
+    """Rolls each of the 15 actions forward against constant-velocity pedestrians and the walls.
+
+    Picks the action of least cost = collision + proximity (surface distances) - progress to the
+    goal + small heading and switching terms. Reads the ground truth in ``info``.
+    """
+
+    name = "oracle"
+
+    def __init__(self, planner: PlannerConfig | None = None, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.planner = planner or PlannerConfig()
+        self._last: Action | None = None
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self._last = None
+
+    def decide(self, observation: Mapping[str, Any], info: Mapping[str, Any]) -> Decision:
+        truth = frame_truth(observation, info)
+        tolerance = float(info.get("robot", {}).get("goal_tolerance", 0.5))
+        costs = self.action_costs(truth, tolerance)
+        if self._last is not None:
+            costs = costs + self.planner.w_switch * np.array([a != self._last for a in ALL_ACTIONS], dtype=float)
+        action = ALL_ACTIONS[int(np.argmin(costs))]
+        self._last = action
+        return baseline_decision(action)
+
+    def action_costs(self, truth: FrameTruth, goal_tolerance: float = 0.5) -> np.ndarray:
+        """Cost of each action of ``ALL_ACTIONS`` (same order)."""
+        p = self.planner
+        path, yaw_end = self._rollouts(truth, goal_tolerance)  # (A, T, 2), (A,)
+        steps = path.shape[1]
+        times = p.step_s * np.arange(1, steps + 1)
+        clearance = self._clearance(truth, path, times)  # (A, T)
+        weights = p.discount ** times
+        collided = clearance < 0
+        first = np.where(collided.any(1), collided.argmax(1), steps)
+        collision = p.w_collision * collided.any(1) * (1.0 + (steps - first) / steps)
+        proximity = p.w_proximity * (weights * np.maximum(0.0, p.comfort_m - clearance) ** 2).sum(1) * p.step_s
+        progress = np.linalg.norm(truth.goal) - np.linalg.norm(path[:, -1] - truth.goal, axis=1)
+        to_goal = truth.goal[None, :] - path[:, -1]
+        bearing = np.arctan2(to_goal[:, 1], to_goal[:, 0]) - yaw_end
+        reached = np.linalg.norm(to_goal, axis=1) <= goal_tolerance
+        heading = np.where(reached, 0.0, np.abs(np.arctan2(np.sin(bearing), np.cos(bearing))))
+        return collision + proximity - p.w_progress * progress + p.w_heading * heading
+
+    def _rollouts(self, truth: FrameTruth, goal_tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+        p, lim = self.planner, self.limits
+        targets = np.array([self.controller.target(a) for a in ALL_ACTIONS])  # (A, 2)
+        n = len(ALL_ACTIONS)
+        x, y, yaw = np.zeros(n), np.zeros(n), np.zeros(n)
+        v = np.full(n, truth.velocity[0])
+        w = np.full(n, truth.velocity[1])
+        done = np.zeros(n, dtype=bool)
+        steps = max(1, int(round(p.horizon_s / p.step_s)))
+        commit = int(round(p.commit_s / p.step_s))
+        path = np.zeros((n, steps, 2))
+        for k in range(steps):
+            v_cmd, w_cmd = targets[:, 0], targets[:, 1]
+            if k >= commit:  # after the committed part, steer towards the goal at the action's speed
+                bearing = np.arctan2(truth.goal[1] - y, truth.goal[0] - x) - yaw
+                bearing = np.arctan2(np.sin(bearing), np.cos(bearing))
+                w_cmd = np.clip(2.0 * bearing, -lim.omega_max, lim.omega_max)
+            v = _ramp(v, v_cmd, lim.a_max, p.step_s)
+            w = _ramp(w, w_cmd, lim.alpha_max, p.step_s)
+            v = np.where(done, 0.0, v)
+            yaw = yaw + w * p.step_s
+            x = x + v * np.cos(yaw) * p.step_s
+            y = y + v * np.sin(yaw) * p.step_s
+            done |= np.hypot(truth.goal[0] - x, truth.goal[1] - y) <= goal_tolerance
+            path[:, k, 0], path[:, k, 1] = x, y
+        return path, yaw
+
+    def _clearance(self, truth: FrameTruth, path: np.ndarray, times: np.ndarray) -> np.ndarray:
+        n, steps = path.shape[:2]
+        clearance = np.full((n, steps), np.inf)
+        if len(truth.ped_positions):
+            peds = truth.ped_positions[None, :, :] + times[:, None, None] * truth.ped_velocities[None, :, :]  # (T, N, 2)
+            gaps = np.linalg.norm(path[:, :, None, :] - peds[None], axis=-1) - truth.robot_radius - truth.ped_radii
+            clearance = np.minimum(clearance, gaps.min(-1))
+        if len(truth.walls):
+            flat = path.reshape(-1, 2)
+            walls = point_segment_distance(flat, truth.walls).min(-1).reshape(n, steps) - truth.robot_radius
+            clearance = np.minimum(clearance, walls)
+        return clearance
+
+
+def _ramp(current: np.ndarray, target: np.ndarray, rate: float | None, dt: float) -> np.ndarray:
+    if rate is None:
+        return np.asarray(target, dtype=float) + 0.0 * current
+    return current + np.clip(target - current, -rate * dt, rate * dt)
+
+
+@dataclass(frozen=True)
+class SocialForceConfig:
+    """Parameters of the social-force robot (Helbing-style exponential repulsion)."""
+
+    preferred_speed: float = 1.0
+    relaxation_s: float = 0.5
+    ped_strength: float = 2.0
+    ped_range_m: float = 0.6
+    wall_strength: float = 3.0
+    wall_range_m: float = 0.3
+    heading_gain: float = 2.0
+    lookahead_s: float = 1.0  # pedestrians are repelled from where they will be this soon
+
+
+class SocialForcePolicy(Policy):
+    """The robot moved by a social-force rule: goal attraction + pedestrian and wall repulsion.
+
+    The force gives a desired velocity; its forward part becomes v, its bearing sets omega. The
+    reported action is the vocabulary action nearest to that command.
+    """
+
+    name = "sfm"
+
+    def __init__(self, social_force: SocialForceConfig | None = None, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.params = social_force or SocialForceConfig()
+
+    def decide(self, observation: Mapping[str, Any], info: Mapping[str, Any]) -> Decision:
+        truth = frame_truth(observation, info)
+        command = self.command_from_forces(truth, float(info.get("dt", 0.2)))
+        return baseline_decision(nearest_action(command, self.controller), command=command)
+
+    def command_from_forces(self, truth: FrameTruth, dt: float) -> np.ndarray:
+        """(v, omega) from the social force acting on the robot."""
+        p = self.params
+        velocity = np.array([truth.velocity[0], 0.0])  # robot-frame velocity of a unicycle
+        distance = float(np.linalg.norm(truth.goal))
+        desired = truth.goal / distance * min(p.preferred_speed, self.limits.v_max) if distance > 1e-6 else np.zeros(2)
+        force = (desired - velocity) / p.relaxation_s
+        if len(truth.ped_positions):
+            ahead = truth.ped_positions + p.lookahead_s * truth.ped_velocities
+            offset = -ahead  # from pedestrian to robot
+            gap = np.linalg.norm(offset, axis=1)
+            surface = gap - truth.robot_radius - truth.ped_radii
+            magnitude = p.ped_strength * np.exp(-surface / p.ped_range_m)
+            force += (magnitude[:, None] * offset / np.maximum(gap, 1e-6)[:, None]).sum(0)
+        if len(truth.walls):
+            origin = np.zeros((1, 2))
+            for seg in truth.walls:
+                a, b = seg[:2], seg[2:]
+                t = np.clip(np.dot(-a, b - a) / max(np.dot(b - a, b - a), 1e-12), 0.0, 1.0)
+                offset = origin[0] - (a + t * (b - a))
+                gap = float(np.linalg.norm(offset))
+                surface = gap - truth.robot_radius
+                force += p.wall_strength * math.exp(-surface / p.wall_range_m) * offset / max(gap, 1e-6)
+        wanted = velocity + force * dt
+        bearing = math.atan2(wanted[1], wanted[0])
+        v = max(0.0, float(wanted[0])) if abs(bearing) < math.pi / 2 else 0.0
+        omega = p.heading_gain * bearing
+        v, omega = self.limits.clip(v, omega)
+        return np.array([v, omega], dtype=np.float32)
+
+
+def nearest_action(command: np.ndarray, controller: ActionController) -> Action:
+    """The vocabulary action whose steady-state command is closest to ``command`` (normalised)."""
+    scale = np.array([controller.limits.v_max, controller.limits.omega_max])
+    targets = np.array([controller.target(a) for a in ALL_ACTIONS]) / scale
+    return ALL_ACTIONS[int(np.argmin(np.linalg.norm(targets - np.asarray(command) / scale, axis=1)))]

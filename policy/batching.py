@@ -1,0 +1,139 @@
+"""Turn chat messages (+ one image) into model inputs, one sample at a time, and pad them into batches.
+
+Samples are encoded one by one (so text-only and image samples can share a batch) and the
+processor does the image-token expansion, exactly as at inference. For training, labels keep
+the assistant turns only (their text and end-of-turn token); everything else is -100.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+IGNORE_INDEX = -100
+
+
+@dataclass
+class Encoded:
+    """One sample: token ids, labels (training only) and the processed image, if any."""
+
+    input_ids: torch.Tensor  # (L,)
+    labels: torch.Tensor | None  # (L,)
+    image: dict[str, torch.Tensor] | None  # pixel_values (1, P, 3, S, S), image_sizes (1, 2), batch_num_images (1,)
+
+    def __len__(self) -> int:
+        return int(self.input_ids.shape[0])
+
+
+def render(processor: Any, messages: Sequence[Mapping[str, Any]], add_generation_prompt: bool) -> str:
+    return processor.apply_chat_template(list(messages), tokenize=False, add_generation_prompt=add_generation_prompt)
+
+
+def _has_image(messages: Sequence[Mapping[str, Any]]) -> bool:
+    return any(isinstance(m["content"], list) and any(p.get("type") == "image" for p in m["content"])
+               for m in messages)
+
+
+def _assistant_spans(processor: Any, messages: Sequence[Mapping[str, Any]], full: str) -> list[tuple[int, int]]:
+    """Character ranges of the assistant turns in ``full`` (chat templates are prefix-stable)."""
+    spans = []
+    for index, message in enumerate(messages):
+        if message["role"] != "assistant":
+            continue
+        start = len(render(processor, messages[:index], add_generation_prompt=True))
+        end = len(render(processor, messages[: index + 1], add_generation_prompt=False))
+        if not full.startswith(render(processor, messages[: index + 1], add_generation_prompt=False)):
+            raise ValueError("the chat template is not prefix-stable; cannot locate the assistant turns")
+        spans.append((start, end))
+    return spans
+
+
+def encode(processor: Any, messages: Sequence[Mapping[str, Any]], image: np.ndarray | None,
+           train: bool, max_length: int | None = None, where: str = "sample") -> Encoded:
+    """Encode one conversation. ``train``: full conversation with assistant-only labels;
+    else the prompt with the generation header. ``max_length`` truncates the end of the text,
+    never the image tokens (a prompt whose image tokens would be cut is a ``ValueError``)."""
+    if _has_image(messages) != (image is not None):
+        raise ValueError(f"{where}: the messages {'have' if image is None else 'lack'} an image part but "
+                         f"{'no' if image is None else 'an'} image was given")
+    full = render(processor, messages, add_generation_prompt=not train)
+    kwargs: dict[str, Any] = {"text": [full], "return_tensors": "pt"}
+    if image is not None:
+        kwargs["images"] = [image]
+    if train:
+        kwargs["return_offsets_mapping"] = True
+    batch = processor(**kwargs)
+    ids = batch["input_ids"][0]
+    image_part = None
+    if image is not None:
+        image_part = {k: batch[k] for k in ("pixel_values", "image_sizes", "batch_num_images") if k in batch}
+    labels = None
+    if train:
+        labels = _labels(processor, messages, full, ids, batch["offset_mapping"][0])
+    if max_length is not None and len(ids) > max_length:
+        last_image = _last_image_position(processor, ids)
+        if last_image >= max_length:
+            raise ValueError(f"{where}: {last_image + 1} tokens up to the last image token exceed "
+                             f"max_length={max_length}; image tokens are never truncated")
+        ids = ids[:max_length]
+        labels = labels[:max_length] if labels is not None else None
+    return Encoded(ids, labels, image_part)
+
+
+def _labels(processor: Any, messages: Sequence[Mapping[str, Any]], full: str, ids: torch.Tensor,
+            offsets: torch.Tensor) -> torch.Tensor:
+    """Assistant-only labels; offsets refer to the text after image-token expansion."""
+    image_token = getattr(processor, "image_token", "<image>")
+    image_id = getattr(processor, "image_token_id", None)
+    n_image = int((ids == image_id).sum()) if image_id is not None else 0
+    placeholders = [i for i in range(len(full)) if full.startswith(image_token, i)] if n_image else []
+    grow = (n_image - 1) * len(image_token) if placeholders else 0
+
+    def expanded(position: int) -> int:  # position in ``full`` -> position in the expanded text
+        return position + grow * sum(1 for p in placeholders if p < position)
+
+    labels = torch.full_like(ids, IGNORE_INDEX)
+    starts = offsets[:, 0]
+    ends = offsets[:, 1]
+    for start, end in _assistant_spans(processor, messages, full):
+        a, b = expanded(start), expanded(end)
+        inside = (starts >= a) & (ends <= b) & (ends > starts)
+        labels[inside] = ids[inside]
+    return labels
+
+
+def _last_image_position(processor: Any, ids: torch.Tensor) -> int:
+    image_id = getattr(processor, "image_token_id", None)
+    where = (ids == image_id).nonzero() if image_id is not None else torch.empty(0)
+    return int(where.max()) if len(where) else -1
+
+
+def collate(samples: Sequence[Encoded], pad_id: int, padding_side: str = "right") -> dict[str, torch.Tensor]:
+    """Pad samples into one batch (``left`` for generation, ``right`` for training)."""
+    length = max(len(s) for s in samples)
+    ids = torch.full((len(samples), length), pad_id, dtype=torch.long)
+    mask = torch.zeros((len(samples), length), dtype=torch.long)
+    labels = torch.full((len(samples), length), IGNORE_INDEX, dtype=torch.long)
+    for row, sample in enumerate(samples):
+        n = len(sample)
+        cols = slice(length - n, length) if padding_side == "left" else slice(0, n)
+        ids[row, cols] = sample.input_ids
+        mask[row, cols] = 1
+        if sample.labels is not None:
+            labels[row, cols] = sample.labels
+    batch: dict[str, torch.Tensor] = {"input_ids": ids, "attention_mask": mask}
+    if any(s.labels is not None for s in samples):
+        batch["labels"] = labels
+    images = [s.image for s in samples if s.image is not None]
+    if images:
+        patches = max(img["pixel_values"].shape[1] for img in images)
+        pixel = [torch.nn.functional.pad(img["pixel_values"], (0, 0, 0, 0, 0, 0, 0, patches - img["pixel_values"].shape[1]))
+                 for img in images]
+        batch["pixel_values"] = torch.cat(pixel)
+        batch["image_sizes"] = torch.cat([img["image_sizes"] for img in images])
+        if all("batch_num_images" in img for img in images):
+            batch["batch_num_images"] = torch.cat([img["batch_num_images"] for img in images])
+    return batch

@@ -1,0 +1,99 @@
+"""Load an image-text-to-text model from a local folder and answer batches of chat prompts."""
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class LoadedModel:
+    processor: Any
+    model: Any
+    device: str
+    name: str
+    system_prompt: bool  # whether prompts carry the grounding system prompt (as the model was trained)
+
+
+def choose_device_dtype(device: str | None = None, dtype: str | None = None):
+    """CUDA + bfloat16 where available, else CPU + float32 (either can be forced)."""
+    import torch
+
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    if dtype is None:
+        chosen = torch.bfloat16 if device.startswith("cuda") and torch.cuda.is_bf16_supported() else torch.float32
+    else:
+        chosen = getattr(torch, dtype, None)
+        if not isinstance(chosen, torch.dtype):
+            raise ValueError(f"unknown dtype {dtype!r} (use float32, bfloat16 or float16)")
+    return device, chosen
+
+
+def load_model(model_dir: str | Path, device: str | None = None, dtype: str | None = None) -> LoadedModel:
+    """Processor and model through ``AutoProcessor`` / ``AutoModelForImageTextToText`` (local files only)."""
+    folder = Path(model_dir)
+    if not (folder / "config.json").is_file():
+        raise FileNotFoundError(f"{folder}: not a model folder (no config.json); build one with "
+                                "`autospatial-sim train --model tiny ...` or put a checkpoint there")
+    from transformers import AutoModelForImageTextToText, AutoProcessor
+
+    from policy.tiny import model_display_name, read_marker
+
+    device, torch_dtype = choose_device_dtype(device, dtype)
+    processor = AutoProcessor.from_pretrained(folder, local_files_only=True)
+    model = AutoModelForImageTextToText.from_pretrained(folder, dtype=torch_dtype, local_files_only=True)
+    model.to(device).eval()
+    marker = read_marker(folder)
+    return LoadedModel(processor, model, device, model_display_name(folder), bool(marker.get("system_prompt", True)))
+
+
+SMALL_MODEL_PARAMETERS = 50_000_000
+
+
+@contextmanager
+def _decode_threads(model: Any, device: str):
+    """One CPU thread while decoding a small model: its per-token matmuls are so small that
+    thread synchronisation dominates (40x slower with 2 threads on a busy 2-core machine)."""
+    import torch
+
+    small = device == "cpu" and sum(p.numel() for p in model.parameters()) < SMALL_MODEL_PARAMETERS
+    before = torch.get_num_threads()
+    if small:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def generate_batch(loaded: LoadedModel, conversations: Sequence[Sequence[Mapping[str, Any]]],
+                   images: Sequence[np.ndarray | None], max_new_tokens: int = 384,
+                   do_sample: bool = False, temperature: float = 1.0) -> list[str]:
+    """Greedy (default) answers to a batch of prompts, each a message list ending with a user turn."""
+    import torch
+
+    from policy.batching import collate, encode
+
+    if len(conversations) != len(images):
+        raise ValueError(f"{len(conversations)} conversations but {len(images)} images")
+    if not conversations:
+        return []
+    processor, model = loaded.processor, loaded.model
+    tokenizer = processor.tokenizer
+    pad_id = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else tokenizer.eos_token_id
+    encoded = [encode(processor, messages, image, train=False, where=f"prompt {i}")
+               for i, (messages, image) in enumerate(zip(conversations, images))]
+    batch = {k: v.to(loaded.device) for k, v in collate(encoded, pad_id, padding_side="left").items()}
+    if "pixel_values" in batch:
+        batch["pixel_values"] = batch["pixel_values"].to(model.dtype)
+    options: dict[str, Any] = {"max_new_tokens": max_new_tokens, "do_sample": do_sample, "pad_token_id": pad_id}
+    if do_sample:
+        options["temperature"] = temperature
+    with torch.inference_mode(), _decode_threads(model, loaded.device):
+        output = model.generate(**batch, **options)
+    new_tokens = output[:, batch["input_ids"].shape[1]:]
+    return [text.strip() for text in tokenizer.batch_decode(new_tokens, skip_special_tokens=True)]

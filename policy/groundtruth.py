@@ -1,0 +1,67 @@
+"""The ground truth of one frame, read from the env's ``info``, in the robot frame (for the baselines)."""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FrameTruth:
+    """Robot-frame state: the robot sits at the origin facing +x."""
+
+    goal: np.ndarray  # (2,)
+    velocity: np.ndarray  # (2,) robot (v, omega)
+    robot_radius: float
+    ped_positions: np.ndarray  # (N, 2)
+    ped_velocities: np.ndarray  # (N, 2) ground velocities, robot-frame axes
+    ped_radii: np.ndarray  # (N,)
+    walls: np.ndarray  # (M, 4) segments [x0, y0, x1, y1]
+
+
+def _require(mapping: Mapping[str, Any], key: str, where: str) -> Any:
+    if key not in mapping:
+        raise KeyError(f"{where} has no {key!r}; the baselines need the env's ground truth (docs/ARCHITECTURE.md)")
+    return mapping[key]
+
+
+def world_to_robot(points: np.ndarray, x: float, y: float, yaw: float) -> np.ndarray:
+    """World-frame points (..., 2) in the robot frame of pose (x, y, yaw)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    d = np.asarray(points, dtype=float) - np.array([x, y])
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def frame_truth(observation: Mapping[str, Any], info: Mapping[str, Any]) -> FrameTruth:
+    """Read the pedestrians, walls, goal and robot state of a frame from ``observation`` / ``info``."""
+    robot = _require(info, "robot", "info")
+    pose = (float(_require(robot, "x", "info['robot']")), float(_require(robot, "y", "info['robot']")),
+            float(_require(robot, "yaw", "info['robot']")))
+    if isinstance(observation, Mapping) and "goal" in observation:
+        goal = np.asarray(observation["goal"], dtype=float).reshape(2)
+    else:
+        goal = world_to_robot(np.asarray(_require(robot, "goal", "info['robot']"), float), *pose)
+    if isinstance(observation, Mapping) and "velocity" in observation:
+        velocity = np.asarray(observation["velocity"], dtype=float).reshape(2)
+    else:
+        velocity = np.array([float(robot.get("v", 0.0)), float(robot.get("omega", 0.0))])
+    peds = _require(info, "pedestrians", "info")
+    positions = np.array([p["position"] for p in peds], dtype=float).reshape(-1, 2)
+    velocities = np.array([p["velocity"] for p in peds], dtype=float).reshape(-1, 2)
+    radii = np.array([float(p.get("radius", 0.3)) for p in peds], dtype=float)
+    walls_world = np.asarray(info.get("walls", []), dtype=float).reshape(-1, 4)
+    walls = np.concatenate([world_to_robot(walls_world[:, :2], *pose), world_to_robot(walls_world[:, 2:], *pose)], axis=1)
+    return FrameTruth(goal, velocity, float(robot.get("radius", 0.3)), positions, velocities, radii, walls)
+
+
+def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """Distances (P, S) from points (P, 2) to segments (S, 4)."""
+    a, b = segments[None, :, :2], segments[None, :, 2:]
+    p = points[:, None, :]
+    ab = b - a
+    denom = np.maximum((ab**2).sum(-1), 1e-12)
+    t = np.clip(((p - a) * ab).sum(-1) / denom, 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)

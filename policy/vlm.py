@@ -1,0 +1,111 @@
+"""The VLM policy: an image-text-to-text model (LLaVA-OneVision by default) drives the robot.
+
+Each decision: the pedestrians worth naming are picked and colour-boxed with ``labeler.marking``
+(the same rule and colours as the training images), the model answers the round-1 question of
+the dataset (perception, prediction, interaction, reasoning), then the round-2 question (groups,
+final action, explanation), in one conversation. The final action is parsed into the closed
+vocabulary; an answer without one becomes stop and is flagged invalid.
+
+One frame, not a history: the renderer turns each pedestrian's body to face its walking
+direction and shows a neutral standing pose when it stands still, so one frame carries the
+direction of motion; the dataset records hold one image each, so training and closed-loop
+inputs match; and a history would multiply the image tokens (and the decision time) by its
+length.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from labeler import vqa
+from labeler.marking import PALETTE, draw_marks, select_marked
+from labeler.vocab import phrase as vocab_phrase
+from policy.actions import parse_action
+from policy.answer import parse_answer
+from policy.base import Decision, Policy
+from policy.conversation import user_message
+from policy.prompts import system_prompt
+
+
+def goal_sentence(goal: np.ndarray) -> str:
+    """The goal in the grounding vocabulary, e.g. "The robot's goal is 8.5 m away, slightly to the left."."""
+    distance = float(np.hypot(goal[0], goal[1]))
+    bearing = math.degrees(math.atan2(goal[1], goal[0]))  # + = left
+    if goal[0] <= 0:
+        where = "behind the robot, to the left" if bearing > 0 else "behind the robot, to the right"
+    elif abs(bearing) < 10:
+        where = vocab_phrase("zone", "front")
+    elif abs(bearing) < 30:
+        where = vocab_phrase("zone", "slightly_left" if bearing > 0 else "slightly_right")
+    else:
+        where = vocab_phrase("zone", "left" if bearing > 0 else "right")
+    return f"The robot's goal is {distance:.1f} m away, {where}."
+
+
+class VLMPolicy(Policy):
+    """Drives the robot with a local image-text-to-text model (see the module docstring).
+
+    ``goal_hint``: add the goal to the round-2 question; ``None`` = only for checkpoints not
+    trained by this project (their training questions never held it). ``rounds=1`` asks one
+    question for all five parts (for vanilla models).
+    """
+
+    name = "vlm"
+
+    def __init__(self, model_dir: str | Path, decision_period: int = 5, limits: Any = None, *,
+                 max_new_tokens: int = 384, rounds: int = 2, goal_hint: bool | None = None,
+                 device: str | None = None, dtype: str | None = None, do_sample: bool = False,
+                 temperature: float = 1.0, min_visible: float = 0.3, max_marked: int = len(PALETTE)) -> None:
+        super().__init__(decision_period=decision_period, limits=limits)
+        from policy.generation import load_model
+        from policy.tiny import read_marker
+
+        if rounds not in (1, 2):
+            raise ValueError(f"rounds must be 1 or 2, got {rounds}")
+        self.model_dir = Path(model_dir)
+        self.loaded = load_model(self.model_dir, device=device, dtype=dtype)
+        self.model_name = self.loaded.name
+        self.rounds = rounds
+        self.goal_hint = (not read_marker(self.model_dir).get("trained")) if goal_hint is None else goal_hint
+        self.max_new_tokens = int(max_new_tokens)
+        self.do_sample, self.temperature = do_sample, temperature
+        self.min_visible, self.max_marked = min_visible, max_marked
+        self.system = system_prompt() if self.loaded.system_prompt else None
+
+    def _ask(self, messages: list[dict[str, Any]], image: np.ndarray) -> str:
+        from policy.generation import generate_batch
+
+        return generate_batch(self.loaded, [messages], [image], max_new_tokens=self.max_new_tokens,
+                              do_sample=self.do_sample, temperature=self.temperature)[0]
+
+    def decide(self, observation: Mapping[str, Any], info: Mapping[str, Any]) -> Decision:
+        marked = select_marked(info.get("pedestrians", []), self.min_visible, self.max_marked)
+        image = draw_marks(np.asarray(observation["image"], dtype=np.uint8), marked)
+        colours = [colour for _, colour in marked]
+        question = vqa.round1_question(colours, template=0, image=False)
+        goal = goal_sentence(np.asarray(observation["goal"], dtype=float)) if self.goal_hint else ""
+        if self.rounds == 1:
+            question = f"{question} {goal} Then choose the robot's final action and explain it.".replace("  ", " ")
+        messages = ([{"role": "system", "content": self.system}] if self.system else []) + [
+            user_message(question, image=True)]
+        first = self._ask(messages, image)
+        texts, prompts = [first], [question]
+        if self.rounds == 2:
+            follow_up = f"{vqa.ROUND2_QUESTIONS[0]} {goal}".strip()
+            messages += [{"role": "assistant", "content": first}, user_message(follow_up, image=False)]
+            texts.append(self._ask(messages, image))
+            prompts.append(follow_up)
+        parts = parse_answer(first)
+        if self.rounds == 2:
+            second = parse_answer(texts[1])
+            # Round 2 has no perception: unlabelled leading text there is the action itself.
+            lead = second.pop("perception", "")
+            second["final_action"] = second["final_action"] or lead
+            parts.update({k: v for k, v in second.items() if v})
+        action, valid = parse_action(parts.get("final_action") or texts[-1])
+        return Decision(action=action, text="\n".join(texts), parts=parts, invalid=not valid,
+                        prompt="\n".join(prompts), image=image)

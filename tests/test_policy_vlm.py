@@ -1,0 +1,82 @@
+import numpy as np
+import pytest
+
+import autospatial_sim
+from policy import make_policy
+from policy.actions import STOP, Action
+from policy.answer import parse_answer
+from policy.tiny import TinyConfig, build_tiny_model
+from policy.vlm import VLMPolicy, goal_sentence
+
+SMALL = TinyConfig(image_size=32, patch_size=8, vision_hidden=16, vision_layers=1, vision_heads=2, text_hidden=32,
+                   text_layers=1, text_heads=2, text_kv_heads=1, text_intermediate=64, vocab_size=400)
+
+
+@pytest.fixture(scope="module")
+def tiny_dir(tmp_path_factory):
+    return build_tiny_model(tmp_path_factory.mktemp("tiny"), config=SMALL)
+
+
+def test_untrained_vlm_drives_an_episode_end_to_end(tiny_dir):
+    env = autospatial_sim.make_env("crossing", time_limit=1.6, width=64, height=48)
+    try:
+        obs, info = env.reset(seed=0)
+        policy = make_policy(f"vlm:{tiny_dir}", decision_period=3, max_new_tokens=6)
+        policy.reset(0)
+        outputs = []
+        while True:
+            out = policy.act(obs, info)
+            outputs.append((out, obs["image"]))
+            obs, _, terminated, truncated, info = env.step(out.command)
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    assert len(outputs) == 8
+    assert [o.decided for o, _ in outputs] == [True, False, False] * 2 + [True, False]
+    for out, image in outputs:
+        assert out.image.shape == image.shape and out.image.dtype == np.uint8
+        assert out.command.shape == (2,) and np.isfinite(out.command).all()
+        assert set(out.parts) >= {"perception", "prediction", "reasoning", "final_action", "explanation"}
+        assert "pedestrian" in out.prompt  # the dataset's round-1 question
+        if out.invalid:  # noise from an untrained model: stop, and flagged
+            assert out.action == STOP and out.command[0] == 0.0
+    assert all(o.decision_time_s > 0 for o, _ in outputs if o.decided)
+
+
+def test_answer_parts_and_action_come_from_both_rounds(tiny_dir, monkeypatch):
+    policy = VLMPolicy(tiny_dir, decision_period=1)
+    answers = iter([
+        "Perception: The pedestrian in the red box is directly in front at a close distance and moving towards south.\n"
+        "Prediction: The pedestrian in the red box continues moving towards south.\n"
+        "Interaction: The pedestrian in the red box: trajectory conflict.\n"
+        "Reasoning: There is one marked pedestrian.",
+        "Groups: Every marked pedestrian moves on its own.\nFinal action: move slightly right at slow speed\n"
+        "Explanation: The pedestrian in the red box comes head-on.",
+    ])
+    monkeypatch.setattr(policy, "_ask", lambda messages, image: next(answers))
+    obs = {"image": np.zeros((48, 64, 3), np.uint8), "goal": np.array([5.0, 0.0], np.float32),
+           "velocity": np.zeros(2, np.float32)}
+    info = {"dt": 0.2, "pedestrians": [{"id": 1, "position": [2.0, 0.0], "bbox": [28, 10, 36, 40],
+                                        "visible_fraction": 1.0}]}
+    out = policy.act(obs, info)
+    assert out.action == Action("slightly_right", "slow") and not out.invalid
+    assert out.parts["perception"].startswith("The pedestrian in the red box is directly in front")
+    assert out.parts["interaction"] == "The pedestrian in the red box: trajectory conflict."
+    assert out.parts["explanation"] == "The pedestrian in the red box comes head-on."
+    assert out.parts["group_dynamics"] == "Every marked pedestrian moves on its own."
+    assert out.command[1] < 0  # turning right
+    assert (out.image[10, 28:36] != 0).any() and not out.image[0].any()  # the red box was drawn, nothing else
+
+
+def test_parse_answer_splits_labelled_sections():
+    parts = parse_answer("The scene is busy.\nReasoning: keep right. Final action: stop\nExplanation: people.")
+    assert parts == {"perception": "The scene is busy.", "prediction": "", "reasoning": "keep right.",
+                     "final_action": "stop", "explanation": "people."}
+    assert parse_answer("")["final_action"] == ""
+
+
+def test_goal_sentence_uses_the_grounding_phrases():
+    assert goal_sentence(np.array([8.0, 0.2])) == "The robot's goal is 8.0 m away, directly in front."
+    assert goal_sentence(np.array([4.0, 1.5])).endswith("slightly to the left.")
+    assert goal_sentence(np.array([1.0, -3.0])).endswith("on the right.")

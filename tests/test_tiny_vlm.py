@@ -1,0 +1,80 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from policy.tiny import TINY_MODEL_NAME, TinyConfig, build_tiny_model, model_display_name, read_marker, train_tokenizer
+
+SMALL = TinyConfig(image_size=32, patch_size=8, vision_hidden=16, vision_layers=1, vision_heads=2, text_hidden=32,
+                   text_layers=1, text_heads=2, text_kv_heads=1, text_intermediate=64, vocab_size=400)
+TEXTS = ["Perception: The pedestrian in the red box is on the left at a close distance and moving towards east."]
+
+
+@pytest.fixture(scope="module")
+def tiny_dir(tmp_path_factory):
+    return build_tiny_model(tmp_path_factory.mktemp("tiny"), texts=TEXTS, config=SMALL)
+
+
+def test_tokenizer_round_trips_and_has_the_special_tokens():
+    tok = train_tokenizer(TEXTS, vocab_size=400)
+    text = "Final action: move slightly left at slow speed. Explanation: the north-east walker (é) is close."
+    assert tok.decode(tok(text)["input_ids"]) == text  # byte-level: any text, exactly
+    for special in ("<image>", "<|im_start|>", "<|im_end|>", "<|endoftext|>"):
+        assert len(tok(special, add_special_tokens=False)["input_ids"]) == 1, special
+    assert tok.eos_token == "<|im_end|>" and tok.pad_token == "<|endoftext|>"
+    # the dataset's words are whole tokens: "pedestrian" does not split
+    assert len(tok(" pedestrian", add_special_tokens=False)["input_ids"]) == 1
+
+
+def test_builds_saves_and_reloads_through_the_auto_classes_offline(tiny_dir):
+    from transformers import AutoModelForImageTextToText, AutoProcessor
+
+    processor = AutoProcessor.from_pretrained(tiny_dir, local_files_only=True)
+    model = AutoModelForImageTextToText.from_pretrained(tiny_dir, local_files_only=True)
+    assert type(model).__name__ == "LlavaOnevisionForConditionalGeneration"
+    assert type(processor).__name__ == "LlavaOnevisionProcessor"
+    marker = read_marker(tiny_dir)
+    assert marker["name"] == TINY_MODEL_NAME and marker["trained"] is False
+    assert model_display_name(tiny_dir) == "tiny-llava-onevision (untrained test model)"
+    assert marker["parameters"] == sum(p.numel() for p in model.parameters()) < 200_000
+
+
+@pytest.mark.parametrize("shape", [(24, 32), (32, 32), (40, 20)])
+def test_processor_image_tokens_match_the_model_features(tiny_dir, shape):
+    from policy.generation import generate_batch, load_model
+
+    loaded = load_model(tiny_dir)
+    image = np.random.default_rng(0).integers(0, 255, (*shape, 3), dtype=np.uint8)
+    messages = [{"role": "user", "content": [{"type": "image"}, {"type": "text", "text": "Describe."}]}]
+    text = loaded.processor.apply_chat_template(messages, add_generation_prompt=True)
+    batch = loaded.processor(images=[image], text=[text], return_tensors="pt")
+    n_tokens = int((batch["input_ids"] == loaded.model.config.image_token_id).sum())
+    with torch.no_grad():
+        features = loaded.model.model.get_image_features(
+            pixel_values=batch["pixel_values"], image_sizes=batch["image_sizes"],
+            batch_num_images=batch["batch_num_images"]).pooler_output
+    assert n_tokens == features[0].shape[0] >= SMALL.num_image_tokens
+    answer = generate_batch(loaded, [messages], [image], max_new_tokens=5)
+    assert isinstance(answer[0], str)
+
+
+def test_same_seed_same_model_and_answers(tiny_dir, tmp_path):
+    from policy.generation import generate_batch, load_model
+
+    again = build_tiny_model(tmp_path / "again", texts=TEXTS, config=SMALL)
+    assert json.loads((again / "tokenizer.json").read_text()) == json.loads((tiny_dir / "tokenizer.json").read_text())
+    a, b = load_model(tiny_dir), load_model(again)
+    for (name, pa), (_, pb) in zip(a.model.named_parameters(), b.model.named_parameters()):
+        assert torch.equal(pa, pb), name
+    image = np.full((24, 32, 3), 200, np.uint8)
+    messages = [{"role": "user", "content": [{"type": "image"}, {"type": "text", "text": "Where is red?"}]}]
+    assert generate_batch(a, [messages], [image], 8) == generate_batch(b, [messages], [image], 8)
+    other = build_tiny_model(tmp_path / "other", texts=TEXTS, config=TinyConfig(**{**SMALL.__dict__, "seed": 1}))
+    c = load_model(other)
+    assert not torch.equal(next(a.model.parameters()), next(c.model.parameters()))
+
+
+def test_bad_tiny_configs_are_refused():
+    with pytest.raises(ValueError, match="multiple of patch_size"):
+        TinyConfig(image_size=30, patch_size=8)

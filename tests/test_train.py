@@ -1,0 +1,183 @@
+"""Training and spatial answers on a small dataset folder of simple drawn images (one red box)."""
+import dataclasses
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from policy.tiny import TinyConfig
+
+ZONES = [("left", "on the left"), ("slightly_left", "slightly to the left"), ("front", "directly in front"),
+         ("slightly_right", "slightly to the right"), ("right", "on the right")]
+SMALL = dataclasses.asdict(TinyConfig(image_size=32, patch_size=8, vision_hidden=16, vision_layers=1, vision_heads=2,
+                                      text_hidden=32, text_layers=1, text_heads=2, text_kv_heads=1,
+                                      text_intermediate=64, vocab_size=400))
+
+
+def write_dataset(folder, n=24):
+    (folder / "images").mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    llava, labels = [], []
+    for i in range(n):
+        image = np.full((24, 32, 3), 235, np.uint8)
+        x = int(rng.integers(0, 28))
+        cv2.rectangle(image, (x, 8), (x + 3, 20), (230, 25, 25), 1)
+        code, words = ZONES[min(int((x + 2) / 32 * 5), 4)]
+        rid = f"toy-{i:03d}"
+        cv2.imwrite(str(folder / "images" / f"{rid}.png"), image[..., ::-1])
+        turns = [{"from": "human", "value": "<image>\nOne pedestrian is marked, in the red box. Describe it."},
+                 {"from": "gpt", "value": f"Perception: The pedestrian in the red box is {words} at a close "
+                                          "distance and moving towards north."}]
+        round2 = ["manual", "automatic", None][i % 3]
+        if round2:
+            turns += [{"from": "human", "value": "What should the robot do?"},
+                      {"from": "gpt", "value": "Groups: None.\nFinal action: move straight at slow speed\n"
+                                               "Explanation: keep clear."}]
+        llava.append({"id": rid, "image": f"images/{rid}.png", "conversations": turns})
+        labels.append({"id": rid, "image": f"images/{rid}.png", "split": "test" if i % 6 == 0 else "train",
+                       "round2": round2, "pedestrians": [{"track_id": 0, "color": "red", "zone": code,
+                                                          "distance_bin": "close", "direction": "N"}]})
+    (folder / "llava.json").write_text(json.dumps(llava))
+    (folder / "labels.jsonl").write_text("".join(json.dumps(label) + "\n" for label in labels))
+    (folder / "manifest.json").write_text(json.dumps({"source": "test"}))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_dataset(tmp_path_factory.mktemp("data"))
+
+
+def options(data, out, **kw):
+    from policy.train import TrainOptions
+
+    base = {"epochs": 2.0, "batch_size": 4, "lr": 5e-3, "save_every": 1000, "tiny_config": SMALL}
+    return TrainOptions(data=str(data), model="tiny", out=str(out), **{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def trained(dataset, tmp_path_factory):
+    from policy.train import train
+
+    out = tmp_path_factory.mktemp("model")
+    return out, train(options(dataset, out), progress=False)
+
+
+def batch_loss(model_dir, dataset):
+    from transformers import AutoModelForImageTextToText, AutoProcessor
+
+    from policy.batching import collate, encode
+    from policy.conversation import record_messages
+    from policy.images import load_rgb
+
+    processor = AutoProcessor.from_pretrained(model_dir)
+    model = AutoModelForImageTextToText.from_pretrained(model_dir)
+    records = json.loads((dataset / "llava.json").read_text())[:8]
+    encoded = [encode(processor, record_messages(r), load_rgb(dataset / r["image"]), train=True) for r in records]
+    with torch.no_grad():
+        return float(model(**collate(encoded, processor.tokenizer.pad_token_id)).loss)
+
+
+def test_few_training_steps_lower_the_loss(trained, dataset):
+    out, summary = trained
+    assert summary["steps"] == 10  # 20 train records / batch 4 = 5 steps per epoch, 2 epochs
+    assert summary["counts"]["used"] == 20 and summary["kind"] == "tiny" and summary["trained"]
+    before, after = batch_loss(out / "untrained", dataset), batch_loss(out, dataset)
+    assert after < 0.7 * before
+    assert json.loads((out / "autospatial_model.json").read_text())["name"] == "tiny-llava-onevision (fine-tuned)"
+    assert not (out / "checkpoints").exists()
+
+
+def test_labels_keep_only_the_assistant_turns(trained, dataset):
+    from transformers import AutoProcessor
+
+    from policy.batching import IGNORE_INDEX, encode
+    from policy.conversation import record_messages
+    from policy.images import load_rgb
+
+    processor = AutoProcessor.from_pretrained(trained[0])
+    record = json.loads((dataset / "llava.json").read_text())[0]  # two rounds
+    sample = encode(processor, record_messages(record), load_rgb(dataset / record["image"]), train=True)
+    kept = sample.labels != IGNORE_INDEX
+    text = processor.tokenizer.decode(sample.input_ids[kept])
+    answers = [t["value"] for t in record["conversations"][1::2]]
+    assert text == "".join(f"{a}<|im_end|>\n" for a in answers)
+    assert not (sample.input_ids[kept] == processor.image_token_id).any()
+    assert (sample.input_ids == processor.image_token_id).sum() > 0
+
+
+def test_truncation_never_cuts_image_tokens(trained, dataset):
+    from transformers import AutoProcessor
+
+    from policy.batching import encode
+    from policy.conversation import record_messages
+    from policy.images import load_rgb
+
+    processor = AutoProcessor.from_pretrained(trained[0])
+    record = json.loads((dataset / "llava.json").read_text())[0]
+    messages, image = record_messages(record), load_rgb(dataset / record["image"])
+    full = encode(processor, messages, image, train=True)
+    last_image = int((full.input_ids == processor.image_token_id).nonzero().max())
+    cut = encode(processor, messages, image, train=True, max_length=last_image + 5)
+    assert len(cut) == last_image + 5 and torch.equal(cut.input_ids, full.input_ids[: last_image + 5])
+    with pytest.raises(ValueError, match="image tokens are never truncated"):
+        encode(processor, messages, image, train=True, max_length=last_image)
+
+
+def test_resume_continues_to_the_same_model(dataset, tmp_path, trained):
+    from safetensors.torch import load_file
+
+    from policy.train import train
+
+    out = tmp_path / "resumed"
+    first = train(options(dataset, out, stop_after=4), progress=False)
+    assert first["stopped"] and first["steps"] == 4 and (out / "checkpoints").is_dir()
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(options(dataset, out), progress=False)
+    with pytest.raises(ValueError, match="other options"):
+        train(options(dataset, out, resume=True, lr=1e-3), progress=False)
+    final = train(options(dataset, out, resume=True), progress=False)
+    assert final["steps"] == 10
+    a, b = load_file(out / "model.safetensors"), load_file(trained[0] / "model.safetensors")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_mixing_options_select_records(dataset):
+    from labeler.dataset import load_dataset
+    from policy.train import select_records
+
+    records, _ = load_dataset(dataset)
+    chosen, counts = select_records(records, options(dataset, "unused", manual=2).resolved())
+    manual_train = sum(1 for r in records if r.label["split"] == "train" and r.label["round2"] == "manual")
+    assert counts["manual_available"] == manual_train == 4 and counts["manual_used"] == 2 and counts["used"] == 20
+    # manual round 2 kept only for the 2 chosen; automatic round 2 kept
+    assert counts["with_round2"] == 2 + sum(1 for r in records if r.label["split"] == "train"
+                                            and r.label["round2"] == "automatic")
+    _, no_auto = select_records(records, options(dataset, "unused", manual=0, auto_round2=False).resolved())
+    assert no_auto["with_round2"] == 0
+    down, down_counts = select_records(records, options(dataset, "unused", manual=0, downsample=3).resolved())
+    again, _ = select_records(records, options(dataset, "unused", manual=0, downsample=3).resolved())
+    assert 0 < down_counts["used"] < 20 and [r["id"] for r in down] == [r["id"] for r in again]
+
+
+def test_answer_spatial_asks_the_test_records(trained, dataset, tmp_path):
+    from policy.spatial import answer_spatial
+
+    out = tmp_path / "pred.jsonl"
+    predictions = answer_spatial(trained[0], dataset, "test", out=out, max_new_tokens=24, progress=False)
+    test_ids = [json.loads(line)["id"] for line in (dataset / "labels.jsonl").read_text().splitlines()
+                if json.loads(line)["split"] == "test"]
+    assert [p["id"] for p in predictions] == test_ids
+    assert all(isinstance(p["answer"], str) and p["answer"] for p in predictions)
+    assert [json.loads(line) for line in out.read_text().splitlines()] == predictions
+    assert len(answer_spatial(trained[0], dataset, "test", limit=1, max_new_tokens=4, progress=False)) == 1
+
+
+def test_train_cli_reports_bad_input(tmp_path):
+    run = subprocess.run([sys.executable, "-m", "autospatial_sim.cli", "train", "--data", str(tmp_path / "none"),
+                          "--out", str(tmp_path / "m")], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and "not a dataset folder" in run.stderr
