@@ -33,15 +33,19 @@ class DemoPlan:
     eval_scenes: tuple[str, ...]
     eval_episodes: int
     time_limit: float | None          # seconds per episode (None: each scene's own)
+    image_size: tuple[int, int] = (160, 120)  # training images: the tiny model reads them at 96 px
+    downsample_empty: int = 4         # keep one in 4 records with no marked pedestrian
     seed: int = 0
 
 
-FULL = DemoPlan(data_scenes=("crossing", "frontal_approach", "overtaking", "standing_group", "walking_group",
-                             "corridor"),
-                data_episodes=4, label_every=5, test_fraction=0.15, epochs=3.0, bench_records=40,
+# the recipe that reaches a spatial score of about 0.79 in under 10 minutes on 2 cores
+FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walking_group", "frontal_approach",
+                             "dense_crowd"),
+                data_episodes=11, label_every=2, test_fraction=0.1, epochs=5.0, bench_records=40,
                 eval_scenes=("crossing", "frontal_approach", "overtaking"), eval_episodes=3, time_limit=None)
 QUICK = DemoPlan(data_scenes=("crossing", "frontal_approach"), data_episodes=1, label_every=10, test_fraction=0.5,
-                 epochs=1.0, bench_records=4, eval_scenes=("frontal_approach",), eval_episodes=1, time_limit=4.0)
+                 epochs=1.0, bench_records=4, eval_scenes=("frontal_approach",), eval_episodes=1, time_limit=4.0,
+                 downsample_empty=1)
 
 
 class Stages:
@@ -86,7 +90,7 @@ def make_dataset(out: Path, plan: DemoPlan, workers: int) -> Path:
     raw = out / "data-unsplit"
     shutil.rmtree(raw, ignore_errors=True)
     generate_dataset(list(plan.data_scenes), plan.data_episodes, plan.seed, raw, workers=workers,
-                     every=plan.label_every)
+                     every=plan.label_every, image_size=plan.image_size)
     split_folder(raw, data, test_fraction=plan.test_fraction, seed=plan.seed)
     shutil.rmtree(raw)
     return data
@@ -103,7 +107,8 @@ def train_model(out: Path, data: Path, plan: DemoPlan, retrain: bool) -> Path:
         print(f"      reusing {model} (trained {marker.get('steps')} steps; --retrain to train again)")
         return model
     shutil.rmtree(model, ignore_errors=True)
-    summary = train(TrainOptions(data=str(data), model="tiny", out=str(model), epochs=plan.epochs, seed=plan.seed))
+    summary = train(TrainOptions(data=str(data), model="tiny", out=str(model), epochs=plan.epochs, seed=plan.seed,
+                                 downsample_empty=plan.downsample_empty))
     print(f"      loss {summary['first_loss']:.3f} -> {summary['final_loss']:.3f} in {summary['steps']} steps")
     return model
 

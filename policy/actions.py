@@ -99,7 +99,8 @@ _MOTION_VERB = re.compile(
 )
 _STOP = re.compile(r"\b(?:stop|stops|stopping|halt|halts|wait|waiting|stand\s+still|freeze|pause|yield|brake)\b")
 _SLOW = re.compile(
-    r"\b(?:slow|slowly|slower|slowing|carefully|cautiously|gently\s+forward|reduce\s+speed|reduced\s+speed|decelerate|low\s+speed)\b"
+    r"\b(?:slow|slowly|slower|slowing|carefully|cautiously|gently\s+forward|reduce\s+speed|reduced\s+speed|"
+    r"decelerate|low\s+speed)\b"
 )
 _NORMAL = re.compile(
     r"\b(?:normal|normally|full\s+speed|regular|usual|fast|quickly|cruise|cruising|speed\s+up|accelerate|resume)\b"

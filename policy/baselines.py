@@ -136,7 +136,8 @@ class OraclePolicy(Policy):
         n, steps = path.shape[:2]
         clearance = np.full((n, steps), np.inf)
         if len(truth.ped_positions):
-            peds = truth.ped_positions[None, :, :] + times[:, None, None] * truth.ped_velocities[None, :, :]  # (T, N, 2)
+            # (T, N, 2): constant velocities
+            peds = truth.ped_positions[None, :, :] + times[:, None, None] * truth.ped_velocities[None, :, :]
             gaps = np.linalg.norm(path[:, :, None, :] - peds[None], axis=-1) - truth.robot_radius - truth.ped_radii
             clearance = np.minimum(clearance, gaps.min(-1))
         if len(truth.walls):

@@ -130,7 +130,7 @@ def collate(samples: Sequence[Encoded], pad_id: int, padding_side: str = "right"
     images = [s.image for s in samples if s.image is not None]
     if images:
         patches = max(img["pixel_values"].shape[1] for img in images)
-        pixel = [torch.nn.functional.pad(img["pixel_values"], (0, 0, 0, 0, 0, 0, 0, patches - img["pixel_values"].shape[1]))
+        pixel = [torch.nn.functional.pad(img["pixel_values"], (0, 0) * 3 + (0, patches - img["pixel_values"].shape[1]))
                  for img in images]
         batch["pixel_values"] = torch.cat(pixel)
         batch["image_sizes"] = torch.cat([img["image_sizes"] for img in images])

@@ -51,7 +51,8 @@ def _train(args: argparse.Namespace) -> int:
         print(f"autospatial-sim train: error: {err}", file=sys.stderr)
         return 2
     if summary.get("stopped"):
-        print(f"stopped after {summary['steps']} of {summary['total_steps']} steps; checkpoint {summary['checkpoint']}; "
+        print(f"stopped after {summary['steps']} of {summary['total_steps']} steps; "
+              f"checkpoint {summary['checkpoint']}; "
               "continue with the same command and --resume")
         return 0
     counts = summary["counts"]
@@ -97,7 +98,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-length", type=_positive_int, default=None,
                    help="truncate longer samples' text (never their image tokens; default: the model's limit)")
     p.add_argument("--tiny-image-size", type=_positive_int, default=None,
-                   help="tiny model: image side in pixels, a multiple of 8 (8x8 patches; default 160)")
+                   help="tiny model: image side in pixels, a multiple of 8 (8x8 patches; default 96)")
     p.add_argument("--save-every", type=_positive_int, default=200, help="checkpoint every N optimizer steps")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--stop-after", type=_positive_int, default=None,

@@ -96,7 +96,8 @@ class ActionController:
         omega = self.turn_fractions[action.heading] * self.limits.omega_max
         return self.limits.clip(v, omega)
 
-    def command(self, action: Action, current: tuple[float, float] | None = None, dt: float | None = None) -> np.ndarray:
+    def command(self, action: Action, current: tuple[float, float] | None = None,
+                dt: float | None = None) -> np.ndarray:
         """(v, omega) float32 for ``env.step``: the target, moved from ``current`` by at most a*dt."""
         v, omega = self.target(action)
         if current is not None and dt is not None and dt > 0:

@@ -5,7 +5,6 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 IMAGE_PLACEHOLDER = "<image>"
-ROLES = {"human": "user", "gpt": "assistant", "system": "system"}
 
 
 def user_message(text: str, image: bool) -> dict[str, Any]:
@@ -15,7 +14,8 @@ def user_message(text: str, image: bool) -> dict[str, Any]:
     return {"role": "user", "content": content}
 
 
-def record_messages(record: Mapping[str, Any], system: str | None = None, where: str = "record") -> list[dict[str, Any]]:
+def record_messages(record: Mapping[str, Any], system: str | None = None,
+                    where: str = "record") -> list[dict[str, Any]]:
     """Chat messages of one llava.json record; the ``<image>`` placeholder becomes an image part.
 
     Raises ``ValueError`` naming ``where`` for a malformed record (unknown role, empty
@@ -32,11 +32,15 @@ def record_messages(record: Mapping[str, Any], system: str | None = None, where:
             raise ValueError(f"{where}: conversations[{index}] needs 'from' in (human, gpt) and a string 'value'")
         expected = "human" if index % 2 == 0 else "gpt"
         if speaker != expected:
-            raise ValueError(f"{where}: conversations[{index}] is from {speaker!r}, expected {expected!r} (turns alternate)")
+            raise ValueError(f"{where}: conversations[{index}] is from {speaker!r}, expected {expected!r} "
+                             "(turns alternate)")
         count = value.count(IMAGE_PLACEHOLDER)
         images_seen += count
-        if speaker == "gpt" or count == 0:
-            messages.append({"role": ROLES[speaker], "content": value} if speaker == "gpt" else user_message(value, False))
+        if speaker == "gpt":
+            messages.append({"role": "assistant", "content": value})
+            continue
+        if count == 0:
+            messages.append(user_message(value, image=False))
             continue
         if count > 1 or images_seen > 1:
             raise ValueError(f"{where}: more than one {IMAGE_PLACEHOLDER} (one image per record is supported)")

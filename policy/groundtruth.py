@@ -53,7 +53,8 @@ def frame_truth(observation: Mapping[str, Any], info: Mapping[str, Any]) -> Fram
     velocities = np.array([p["velocity"] for p in peds], dtype=float).reshape(-1, 2)
     radii = np.array([float(p.get("radius", 0.3)) for p in peds], dtype=float)
     walls_world = np.asarray(info.get("walls", []), dtype=float).reshape(-1, 4)
-    walls = np.concatenate([world_to_robot(walls_world[:, :2], *pose), world_to_robot(walls_world[:, 2:], *pose)], axis=1)
+    walls = np.concatenate([world_to_robot(walls_world[:, :2], *pose), world_to_robot(walls_world[:, 2:], *pose)],
+                           axis=1)
     return FrameTruth(goal, velocity, float(robot.get("radius", 0.3)), positions, velocities, radii, walls)
 
 

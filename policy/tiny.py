@@ -59,6 +59,10 @@ class TinyConfig:
     vocab_size: int = 1024
     max_positions: int = 2048
     seed: int = 0
+    # Pixel normalisation of the image processor (None: CLIP's). Training sets it from the dataset's
+    # images: their bright sky and floor then come out near zero and what stands out is what matters.
+    image_mean: tuple[float, float, float] | None = None
+    image_std: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.image_size % self.patch_size:
@@ -113,7 +117,8 @@ def build_tiny_model(out_dir: str | Path, texts: Iterable[str] = (), config: Tin
     tokenizer = train_tokenizer([*default_corpus(), *texts], cfg.vocab_size)
     size = {"height": cfg.image_size, "width": cfg.image_size}
     processor = LlavaOnevisionProcessor(
-        image_processor=LlavaOnevisionImageProcessor(size=size, image_grid_pinpoints=[[cfg.image_size, cfg.image_size]]),
+        image_processor=LlavaOnevisionImageProcessor(size=size, image_grid_pinpoints=[[cfg.image_size, cfg.image_size]],
+                                                     **_normalisation(cfg)),
         video_processor=LlavaOnevisionVideoProcessor(size=size),
         tokenizer=tokenizer, num_image_tokens=cfg.num_image_tokens, vision_feature_select_strategy="full",
         chat_template=CHAT_TEMPLATE, vision_aspect_ratio="anyres_max_9",
@@ -153,6 +158,15 @@ def build_tiny_model(out_dir: str | Path, texts: Iterable[str] = (), config: Tin
     write_marker(out, {"name": TINY_MODEL_NAME, "kind": "tiny", "trained": False, "tiny_config": asdict(cfg),
                        "parameters": sum(p.numel() for p in model.parameters())})
     return out
+
+
+def _normalisation(cfg: TinyConfig) -> dict:
+    values = {}
+    if cfg.image_mean is not None:
+        values["image_mean"] = list(cfg.image_mean)
+    if cfg.image_std is not None:
+        values["image_std"] = list(cfg.image_std)
+    return values
 
 
 def sincos_2d(grid: int, dim: int):

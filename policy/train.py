@@ -137,6 +137,17 @@ def select_records(records: list[Any], options: TrainOptions) -> tuple[list[dict
     return chosen, counts
 
 
+def _image_size(samples: list[Sample]) -> list[int] | None:
+    """(width, height) of the first training image, None for text-only data."""
+    from PIL import Image
+
+    path = next((s.image_path for s in samples if s.image_path), None)
+    if path is None:
+        return None
+    with Image.open(path) as image:
+        return list(image.size)
+
+
 def build_samples(data_dir: Path, llava: list[dict[str, Any]], system: str | None) -> list[Sample]:
     from policy.conversation import record_messages
 
@@ -170,15 +181,21 @@ def prepare_base(options: TrainOptions, llava: list[dict[str, Any]]) -> Path:
     if options.model != TINY:
         base = Path(options.model)
         if not (base / "config.json").is_file():
-            raise FileNotFoundError(f"--model {base}: not a model folder (no config.json); use 'tiny' or a local checkpoint")
+            raise FileNotFoundError(f"--model {base}: not a model folder (no config.json); "
+                                    "use 'tiny' or a local checkpoint")
         return base
     from policy.tiny import TinyConfig, build_tiny_model
 
     target = Path(options.out) / "untrained"
     if options.resume and (target / "config.json").is_file():
         return target
-    config = TinyConfig(**{**options.tiny_config, "seed": options.seed})
-    return build_tiny_model(target, texts=_corpus(llava), config=config)
+    values = {**options.tiny_config, "seed": options.seed}
+    images = [Path(options.data) / item["image"] for item in llava if item.get("image")]
+    if images and "image_mean" not in values:
+        from policy.images import image_statistics
+
+        values["image_mean"], values["image_std"] = image_statistics(images)
+    return build_tiny_model(target, texts=_corpus(llava), config=TinyConfig(**values))
 
 
 def load_for_training(base: Path, options: TrainOptions, device: str):
@@ -360,9 +377,11 @@ def train(options: TrainOptions, progress: bool = True) -> dict[str, Any]:
             optimizer.zero_grad(set_to_none=True)
             step += 1
             bar.update(1)
-            bar.set_postfix(loss=f"{running:.3f}" if running is not None else "-", epoch=f"{micro / micro_per_epoch:.2f}")
+            bar.set_postfix(loss=f"{running:.3f}" if running is not None else "-",
+                            epoch=f"{micro / micro_per_epoch:.2f}")
             with open(log_path, "a", encoding="utf-8") as fh:
-                fh.write(json.dumps({"step": step, "micro": micro, "loss": running, "lr": scheduler.get_last_lr()[0]}) + "\n")
+                row = {"step": step, "micro": micro, "loss": running, "lr": scheduler.get_last_lr()[0]}
+                fh.write(json.dumps(row) + "\n")
             stopping = opts.stop_after is not None and step >= opts.stop_after and micro < total_micro
             if (step % opts.save_every == 0 and micro < total_micro) or stopping:
                 save_checkpoint(out, model, optimizer, scheduler,
@@ -387,6 +406,8 @@ def train(options: TrainOptions, progress: bool = True) -> dict[str, Any]:
         "first_loss": losses[0] if losses else None, "final_loss": running,
         "skipped_records": len(skipped), "system_prompt": opts.system_prompt,
         "dataset_manifest_seed": manifest.get("seed"),
+        # the policy draws its boxes at this size in closed loop, as the training images had them
+        "image_size": _image_size(samples),
     }
     if opts.model != TINY:
         summary["name"] = f"{Path(opts.model).name} fine-tuned on {data_dir.name}"

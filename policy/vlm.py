@@ -46,6 +46,21 @@ def goal_sentence(goal: np.ndarray) -> str:
     return f"The robot's goal is {distance:.1f} m away, {where}."
 
 
+def at_size(image: np.ndarray, pedestrians: list, size: list[int] | None) -> tuple[np.ndarray, list]:
+    """The camera image resized to (width, height) `size`, with the boxes scaled to match, so the
+    colour boxes are as thick relative to the image as in the training images."""
+    height, width = image.shape[:2]
+    if not size or (width, height) == tuple(size):
+        return image, list(pedestrians)
+    import cv2
+
+    sx, sy = size[0] / width, size[1] / height
+    resized = cv2.resize(image, tuple(size), interpolation=cv2.INTER_AREA)
+    scaled = [{**p, "bbox": None if p.get("bbox") is None else
+               [p["bbox"][0] * sx, p["bbox"][1] * sy, p["bbox"][2] * sx, p["bbox"][3] * sy]} for p in pedestrians]
+    return resized, scaled
+
+
 class VLMPolicy(Policy):
     """Drives the robot with a local image-text-to-text model (see the module docstring).
 
@@ -70,7 +85,9 @@ class VLMPolicy(Policy):
         self.loaded = load_model(self.model_dir, device=device, dtype=dtype)
         self.model_name = self.loaded.name
         self.rounds = rounds
-        self.goal_hint = (not read_marker(self.model_dir).get("trained")) if goal_hint is None else goal_hint
+        marker = read_marker(self.model_dir)
+        self.goal_hint = (not marker.get("trained")) if goal_hint is None else goal_hint
+        self.image_size = marker.get("image_size")  # boxes are drawn at the training images' size
         self.max_new_tokens = int(max_new_tokens)
         self.do_sample, self.temperature = do_sample, temperature
         self.min_visible, self.max_marked = min_visible, max_marked
@@ -83,8 +100,10 @@ class VLMPolicy(Policy):
                               do_sample=self.do_sample, temperature=self.temperature)[0]
 
     def decide(self, observation: Mapping[str, Any], info: Mapping[str, Any]) -> Decision:
-        marked = select_marked(info.get("pedestrians", []), self.min_visible, self.max_marked)
-        image = draw_marks(np.asarray(observation["image"], dtype=np.uint8), marked)
+        image, pedestrians = at_size(np.asarray(observation["image"], dtype=np.uint8),
+                                     info.get("pedestrians", []), self.image_size)
+        marked = select_marked(pedestrians, self.min_visible, self.max_marked)
+        image = draw_marks(image, marked)
         colours = [colour for _, colour in marked]
         question = vqa.round1_question(colours, template=0, image=False)
         goal = goal_sentence(np.asarray(observation["goal"], dtype=float)) if self.goal_hint else ""

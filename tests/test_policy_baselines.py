@@ -58,11 +58,10 @@ def test_decision_period_holds_the_action_between_decisions():
         Counting(decision_period=0)
 
 
-def test_oracle_reaches_the_goal_on_easy_scenes():
-    for scene, seed in (("crossing", 1),):
-        events, outputs = run_episode(scene, "oracle", seed)
-        assert events["goal_reached"] and not events["collision"], (scene, seed)
-        assert all(o.text == o.action.phrase() and o.parts["final_action"] == o.text for o in outputs)
+def test_oracle_reaches_the_goal_on_an_easy_scene():
+    events, outputs = run_episode("crossing", "oracle", 1)
+    assert events["goal_reached"] and not events["collision"]
+    assert all(o.text == o.action.phrase() and o.parts["final_action"] == o.text for o in outputs)
 
 
 def test_straight_collides_in_frontal_approach_and_oracle_avoids():

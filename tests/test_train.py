@@ -181,3 +181,17 @@ def test_train_cli_reports_bad_input(tmp_path):
     run = subprocess.run([sys.executable, "-m", "autospatial_sim.cli", "train", "--data", str(tmp_path / "none"),
                           "--out", str(tmp_path / "m")], capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and "not a dataset folder" in run.stderr
+
+
+def test_lora_run_saves_a_merged_model_and_its_adapter(dataset, tmp_path):
+    from transformers import AutoModelForImageTextToText
+
+    from policy.train import train
+
+    out = tmp_path / "lora"
+    summary = train(options(dataset, out, lora=True, lora_r=4, lora_alpha=8, epochs=1.0, lr=1e-2), progress=False)
+    assert summary["options"]["lora"] and summary["steps"] == 5
+    assert (out / "adapter" / "adapter_config.json").is_file()
+    merged = AutoModelForImageTextToText.from_pretrained(out)
+    assert not any("lora" in name for name, _ in merged.named_parameters())
+    assert batch_loss(out, dataset) < batch_loss(out / "untrained", dataset)
