@@ -51,7 +51,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     print(f"metrics:      {out / 'metrics.json'}")
     print(f"trajectories: {out / 'trajectories'}/")
     if args.record:
-        print(f"recordings:   {out / 'recordings'}/  (open with `rerun FILE.rrd`)")
+        print(f"recordings:   {out / 'recordings'}/  (open one with `autospatial-sim replay FILE.rrd`)")
     if not args.no_report:
         from eval.report import write_report
 

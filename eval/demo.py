@@ -202,5 +202,5 @@ def run_demo(out: str | Path = "runs/demo", quick: bool = False, workers: int = 
     print("\nEverything is in", out)
     for name, path in {**paths, "report": report, "summary": summary}.items():
         print(f"  {name:<15} {path}")
-    print(f"  replay with:    rerun {recording}")
+    print(f"  replay with:    autospatial-sim replay {recording}")
     return {**paths, "report": report, "summary": summary}

@@ -12,7 +12,7 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     out = tmp_path / "demo"
     paths = run_demo(out, quick=True, workers=1)
     printed = capsys.readouterr().out
-    assert "[6/6] writing the report" in printed and "replay with:    rerun" in printed
+    assert "[6/6] writing the report" in printed and "replay with:    autospatial-sim replay" in printed
 
     manifest = json.loads((paths["dataset"] / "manifest.json").read_text())
     assert manifest["counts"]["records"] > 0 and set(manifest["counts"]["split"]) == {"train", "test"}
