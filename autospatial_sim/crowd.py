@@ -89,7 +89,6 @@ def _robot_repulsion(pos, vel, robot_xy, robot_vel, contact):
 @dataclass
 class Arrival:
     index: int
-    old_id: int
     new_id: int | None  # set when the pedestrian was replaced by a new one
 
 
@@ -197,7 +196,7 @@ class Crowd:
                 self.outbound[members] = ~self.outbound[members]
                 region = flow.goal if self.outbound[i] else flow.start
                 self.goals[members] = sample_point(self.rng, region, [], self.spec, 0.0) + offsets
-                arrivals += [Arrival(int(j), int(self.ids[j]), None) for j in members]
+                arrivals += [Arrival(int(j), None) for j in members]
                 continue
             others = [p for j, p in enumerate(self.positions) if j not in members]
             anchor = sample_point(self.rng, flow.start, others, self.spec, 2 * self.radius + 0.2)
@@ -207,10 +206,9 @@ class Crowd:
                 self.goals[j] = goal + offset
                 direction = goal - anchor
                 self.velocities[j] = direction / max(np.linalg.norm(direction), 1e-9) * self.preferred[j]
-                old = int(self.ids[j])
                 self.ids[j] = self._next_id
                 self._next_id += 1
                 self.walked[j] = 0.0
                 self.outbound[j] = True
-                arrivals.append(Arrival(int(j), old, int(self.ids[j])))
+                arrivals.append(Arrival(int(j), int(self.ids[j])))
         return arrivals

@@ -10,16 +10,6 @@ def rotation_2d(yaw: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def world_to_robot(points: np.ndarray, robot_xy: np.ndarray, yaw: float) -> np.ndarray:
-    """World points (N, 2) -> robot frame (x forward, y left)."""
-    return (np.asarray(points, float) - robot_xy) @ rotation_2d(yaw)
-
-
-def vectors_to_robot(vectors: np.ndarray, yaw: float) -> np.ndarray:
-    """World vectors (N, 2), e.g. velocities, rotated into the robot frame."""
-    return np.asarray(vectors, float) @ rotation_2d(yaw)
-
-
 def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
     """Distance from each point (N, 2) to each segment (M, 4: x0, y0, x1, y1) -> (N, M)."""
     points = np.atleast_2d(np.asarray(points, float))
@@ -38,8 +28,3 @@ def box_segments(center: tuple[float, float], size: tuple[float, float], yaw: fl
     hx, hy = size[0] / 2.0, size[1] / 2.0
     corners = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]]) @ rotation_2d(yaw).T + center
     return np.hstack([corners, np.roll(corners, -1, axis=0)])
-
-
-def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
-    """Wrap to [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
