@@ -72,6 +72,15 @@ def clip_pose(phase: float) -> tuple[float, list[list[float]]]:
     return float(heights[i] + (heights[i + 1] - heights[i]) * t), values
 
 
+CLIP_TABLE_SIZE = 256  # gait phases precomputed per cycle: ~5 mm of walking apart
+
+
+@lru_cache(maxsize=1)
+def clip_table() -> list[tuple[float, list[list[float]]]]:
+    """`clip_pose` at CLIP_TABLE_SIZE evenly spaced phases, so posing a body costs a lookup."""
+    return [clip_pose(k / CLIP_TABLE_SIZE) for k in range(CLIP_TABLE_SIZE)]
+
+
 def random_style(rng: np.random.Generator) -> dict:
     return {"shirt": SHIRTS[rng.integers(len(SHIRTS))], "trousers": TROUSERS[rng.integers(len(TROUSERS))],
             "skin": SKIN[rng.integers(len(SKIN))], "shoes": SHOES, "height": float(rng.uniform(1.55, 1.90))}
@@ -96,7 +105,8 @@ class HumanoidBody:
     def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool) -> None:
         factor = self.scale / REFERENCE_SCALE
         if moving:
-            z, joint_values = clip_pose((walked / (walk_clip()[2] * factor)) % 1.0)
+            phase = (walked / (walk_clip()[2] * factor)) % 1.0
+            z, joint_values = clip_table()[int(phase * CLIP_TABLE_SIZE) % CLIP_TABLE_SIZE]
         else:
             z, joint_values = STANDING_ROOT_HEIGHT, STANDING_POSE
         z *= factor

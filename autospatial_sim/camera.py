@@ -52,11 +52,8 @@ class CameraConfig:
 
 
 def robot_pose_matrix(x: float, y: float, yaw: float) -> np.ndarray:
-    T = np.eye(4)
     c, s = math.cos(yaw), math.sin(yaw)
-    T[:2, :2] = [[c, -s], [s, c]]
-    T[:2, 3] = [x, y]
-    return T
+    return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 
 
 def view_matrix(T_world_camera: np.ndarray) -> list[float]:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .scene import SceneInstance, sample_point
+from .scene import SceneInstance, sample_point, uniform_point
 
 _psf = None
 
@@ -48,6 +48,7 @@ ARRIVAL_DISTANCE = 0.5  # pysocialforce stops an agent within 0.5 m of its goal
 ROBOT_REPULSION = 4.0        # m/s^2 at contact
 ROBOT_REPULSION_RANGE = 0.6  # m, decay length of the (anticipated) surface distance
 ROBOT_LOOKAHEAD = 1.0        # s: people avoid where the robot is heading, not only where it is
+FACING_MIN_SPEED = 0.1       # m/s; slower pedestrians keep their last facing
 
 
 class RobotRepulsion:
@@ -86,6 +87,23 @@ def _robot_repulsion(pos, vel, robot_xy, robot_vel, contact):
     return force
 
 
+@njit(cache=True)
+def _after_step(pos, vel, goal, dt, speeds, walked, facing, reached) -> bool:
+    """Per-pedestrian bookkeeping of one step, in place, in one pass (the step is hot: numpy's
+    per-call overhead on 10-element arrays would cost more than the arithmetic). `reached` marks
+    who is within the arrival distance of its goal; True if anyone is."""
+    arrived = False
+    for i in range(len(pos)):
+        speed = math.hypot(vel[i, 0], vel[i, 1])
+        speeds[i] = speed
+        walked[i] += speed * dt  # the library moves each agent by exactly velocity x step width
+        if speed > FACING_MIN_SPEED:
+            facing[i] = math.atan2(vel[i, 1], vel[i, 0])
+        reached[i] = (goal[i, 0] - pos[i, 0]) ** 2 + (goal[i, 1] - pos[i, 1]) ** 2 < ARRIVAL_DISTANCE**2
+        arrived |= reached[i]
+    return arrived
+
+
 @dataclass
 class Arrival:
     index: int
@@ -113,6 +131,7 @@ class Crowd:
         self.radius = spec.pedestrian_radius
         self.robot_radius = spec.robot.radius
         self.walked = np.zeros(n)  # distance walked, drives the gait phase
+        self._reached = np.zeros(n, bool)
         self.robot_xy, self.robot_velocity = np.asarray(instance.robot_start, float), np.zeros(2)
 
         pos = np.array([s.position for s in starts], float).reshape(-1, 2)
@@ -127,6 +146,8 @@ class Crowd:
         for i, g in enumerate(self.groups):
             if g is not None:
                 members.setdefault(g, []).append(i)
+        # who turns around (or is replaced) together with each pedestrian
+        self._together = [np.array(members[g] if g is not None else [i]) for i, g in enumerate(self.groups)]
         segs = spec.obstacle_segments
         obstacles = [(x0, x1, y0, y1) for x0, y0, x1, y1 in segs] if len(segs) else None
         self.sim = psf.Simulator(state, groups=list(members.values()), obstacles=obstacles)
@@ -136,10 +157,16 @@ class Crowd:
         peds.max_speeds = speed.copy()
         peds.ped_states.clear()  # the library keeps every past state; we keep our own history
         peds.group_states.clear()
+        if not members:  # without groups the group forces are exactly zero, yet computed every step
+            group_forces = (psf.forces.GroupCoherenceForceAlt, psf.forces.GroupRepulsiveForce,
+                            psf.forces.GroupGazeForceAlt)
+            self.sim.forces = [f for f in self.sim.forces if not isinstance(f, group_forces)]
         if self.react_to_robot:
             self.sim.forces.append(RobotRepulsion(self))
         self._bind_views()
         self.speeds = np.sqrt((self.velocities * self.velocities).sum(axis=1))
+        heading = self.goals - self.positions  # people first face where they are going
+        self.facing = np.arctan2(heading[:, 1], heading[:, 0])
 
     @property
     def n(self) -> int:
@@ -157,29 +184,23 @@ class Crowd:
         if self.sim.peds.state is not self._state:
             self._bind_views()
         self.t += self.dt
-        # the library moves each agent by exactly velocity x step width
-        self.speeds = np.sqrt((self.velocities * self.velocities).sum(axis=1))
-        self.walked += self.speeds * self.dt
         # the library keeps a copy of every state; drop it so long episodes stay flat in memory
         self.sim.peds.ped_states.clear()
         self.sim.peds.group_states.clear()
-        return self._handle_arrivals()
+        arrived = _after_step(self.positions, self.velocities, self.goals, self.dt, self.speeds, self.walked,
+                              self.facing, self._reached)
+        return self._handle_arrivals() if arrived and self.spec.on_goal != "stop" else []
 
-    def _members(self, i: int) -> np.ndarray:
-        g = self.groups[i]
-        return np.array([i]) if g is None else np.array([j for j, h in enumerate(self.groups) if h == g])
+    @property
+    def moving(self) -> np.ndarray:
+        return self.speeds > FACING_MIN_SPEED
 
     def _handle_arrivals(self) -> list[Arrival]:
         """New goals (walk back and forth) or new people, as the scene's `on_goal` says."""
-        if self.spec.on_goal == "stop":
-            return []
-        to_goal = self.goals - self.positions
-        reached = (to_goal * to_goal).sum(axis=1) < ARRIVAL_DISTANCE**2
-        if not reached.any():
-            return []
+        reached = self._reached
         arrivals, handled = [], set()
-        for i in np.flatnonzero(reached):
-            members = self._members(int(i))
+        for i in np.flatnonzero(reached).tolist():
+            members = self._together[i]
             if i in handled or self.standing[i] or not reached[members].all():
                 continue  # a group turns around only when all of it has arrived
             handled.update(members.tolist())
@@ -195,17 +216,19 @@ class Crowd:
                     continue
                 self.outbound[members] = ~self.outbound[members]
                 region = flow.goal if self.outbound[i] else flow.start
-                self.goals[members] = sample_point(self.rng, region, [], self.spec, 0.0) + offsets
+                self.goals[members] = uniform_point(self.rng, region) + offsets
                 arrivals += [Arrival(int(j), None) for j in members]
                 continue
             others = [p for j, p in enumerate(self.positions) if j not in members]
             anchor = sample_point(self.rng, flow.start, others, self.spec, 2 * self.radius + 0.2)
-            goal = np.array([self.rng.uniform(*flow.goal[0]), self.rng.uniform(*flow.goal[1])])
+            goal = uniform_point(self.rng, flow.goal)
             for j, offset in zip(members, offsets):
                 self.positions[j] = anchor + offset
                 self.goals[j] = goal + offset
                 direction = goal - anchor
                 self.velocities[j] = direction / max(np.linalg.norm(direction), 1e-9) * self.preferred[j]
+                self.speeds[j] = self.preferred[j]
+                self.facing[j] = math.atan2(direction[1], direction[0])
                 self.ids[j] = self._next_id
                 self._next_id += 1
                 self.walked[j] = 0.0

@@ -13,15 +13,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from numba import njit
 
 from .camera import CameraConfig, robot_pose_matrix
 from .crowd import Crowd
-from .geometry import point_segment_distance, rotation_2d
+from .geometry import point_segment_distance
 from .renderer import WorldRenderer
 from .robot import Robot
 from .scene import SceneSpec, load_scene, sample_scene
-
-FACING_MIN_SPEED = 0.1  # m/s; slower pedestrians keep their last facing
 
 
 class SocialNavEnv(gym.Env):
@@ -69,12 +68,11 @@ class SocialNavEnv(gym.Env):
         instance = sample_scene(self.scene, rng)
         self.robot = Robot(self.scene.robot, *instance.robot_start, instance.robot_yaw)
         self.goal = instance.robot_goal
+        self._goal_xy = tuple(self.goal.tolist())
         self.crowd = Crowd(instance, self.dt, rng)
         # looks (clothes, heights) get their own stream, drawn whether or not there is a camera,
         # so turning the camera on never changes how the episode unfolds
         self._looks_rng = np.random.default_rng(int(rng.integers(2**63)))
-        heading = self.crowd.goals - self.crowd.positions
-        self.facing = np.arctan2(heading[:, 1], heading[:, 0])
         if self.world:
             self.world.build(self.scene, self.crowd.n, self._looks_rng)
         self.t, self.steps = 0.0, 0
@@ -85,16 +83,16 @@ class SocialNavEnv(gym.Env):
             self._episode += 1
         self.episode_id = f"{self.scene.name}-s{self._seed}-e{self._episode}"
         events = {"collision": False, "collisions": [], "goal_reached": False, "timeout": False}
-        return self._observe(events)
+        return self._observe(events, self._pedestrian_table()[0])
 
     def step(self, action):
         try:
-            v, omega = (float(a) for a in np.ravel(action))
+            v, omega = np.asarray(action, dtype=float).ravel().tolist()
         except (TypeError, ValueError):
             raise ValueError(f"action must be two numbers (v, omega), got {action!r}") from None
         if not (math.isfinite(v) and math.isfinite(omega)):
             raise ValueError(f"action must be two finite numbers (v, omega), got {[v, omega]}")
-        gx, gy = self.goal
+        gx, gy = self._goal_xy
         before = math.hypot(gx - self.robot.x, gy - self.robot.y)
         self.robot.step(v, omega, self.dt)
         with np.errstate(divide="ignore", invalid="ignore"):  # the library divides by zero speeds
@@ -103,12 +101,11 @@ class SocialNavEnv(gym.Env):
             for arrival in arrivals:
                 if arrival.new_id is not None:
                     self.world.restyle(arrival.index, self._looks_rng)
-        vel = self.crowd.velocities
-        self.facing = np.where(self.crowd.speeds > FACING_MIN_SPEED, np.arctan2(vel[:, 1], vel[:, 0]), self.facing)
         self.t += self.dt
         self.steps += 1
 
-        collisions = self._collisions()
+        table, touching = self._pedestrian_table()
+        collisions = self._collisions(touching)
         after = math.hypot(gx - self.robot.x, gy - self.robot.y)
         goal_reached = after <= self.scene.robot.goal_tolerance
         terminated = bool(collisions) or goal_reached
@@ -116,7 +113,7 @@ class SocialNavEnv(gym.Env):
         events = {"collision": bool(collisions), "collisions": collisions, "goal_reached": goal_reached,
                   "timeout": truncated}
         reward = (before - after) + 10.0 * goal_reached - 10.0 * bool(collisions)
-        obs, info = self._observe(events)
+        obs, info = self._observe(events, table)
         return obs, reward, terminated, truncated, info
 
     def render(self):
@@ -128,11 +125,14 @@ class SocialNavEnv(gym.Env):
             self.world = None
 
     # ---------------------------------------------------------------- internals
-    def _collisions(self) -> list:
+    def _pedestrian_table(self) -> tuple[np.ndarray, np.ndarray]:
+        robot, crowd = self.robot, self.crowd
+        return _pedestrian_table(crowd.positions, crowd.velocities, robot.x, robot.y, robot.yaw,
+                                 robot.spec.radius + crowd.radius)
+
+    def _collisions(self, touching: np.ndarray) -> list:
+        hits: list = self.crowd.ids[touching].tolist() if touching.any() else []
         r = self.scene.robot.radius
-        offset = self.crowd.positions - (self.robot.x, self.robot.y)
-        touching = (offset * offset).sum(axis=1) < (r + self.crowd.radius) ** 2  # surface distance < 0
-        hits: list = self.crowd.ids[touching].tolist()
         if len(self._segments) and point_segment_distance(self.robot.xy, self._segments).min() - r < 0:
             hits.append("wall")
         return hits
@@ -140,38 +140,51 @@ class SocialNavEnv(gym.Env):
     def camera_pose(self) -> np.ndarray:
         return robot_pose_matrix(self.robot.x, self.robot.y, self.robot.yaw) @ self.camera.T_robot_camera
 
-    def _observe(self, events: dict) -> tuple[dict, dict]:
+    def _observe(self, events: dict, table: np.ndarray) -> tuple[dict, dict]:
         crowd, robot = self.crowd, self.robot
         T_wc = self.camera_pose()
         n = crowd.n
         boxes: list = [None] * n
         visible = np.zeros(n)
         if self.world:
-            self.world.set_pedestrians(crowd.positions, self.facing, crowd.walked, crowd.speeds > FACING_MIN_SPEED)
-            self._image, mask = self.world.render(T_wc)
-            boxes = self.world.boxes(mask)
+            self.world.set_pedestrians(crowd.positions, crowd.facing, crowd.walked, crowd.moving)
+            self._image, boxes = self.world.render(T_wc)
             visible = self.world.visible_fractions(T_wc, crowd.positions)
-        R = rotation_2d(robot.yaw)  # robot -> world; row vectors times R go world -> robot
-        xy = np.array([robot.x, robot.y])
-        pos_r, vel_r = (crowd.positions - xy) @ R, crowd.velocities @ R
-        fields = zip(crowd.ids.tolist(), pos_r.tolist(), vel_r.tolist(), boxes, visible.tolist(), crowd.groups,
-                     crowd.positions.tolist(), crowd.velocities.tolist())
-        pedestrians = [{"id": i, "position": p, "velocity": v, "bbox": b, "visible_fraction": f, "group": g,
-                        "radius": crowd.radius, "world_position": wp, "world_velocity": wv}
-                       for i, p, v, b, f, g, wp, wv in fields]
+        rows = table.tolist()
+        pedestrians = [{"id": i, "position": r[0:2], "velocity": r[2:4], "bbox": b, "visible_fraction": f, "group": g,
+                        "radius": crowd.radius, "world_position": r[4:6], "world_velocity": r[6:8]}
+                       for i, r, b, f, g in zip(crowd.ids.tolist(), rows, boxes, visible.tolist(), crowd.groups)]
         info: dict[str, Any] = {
             "t": round(self.t, 9), "step": self.steps, "dt": self.dt, "scene": self.scene.name,
             "episode_id": self.episode_id,
             "pedestrians": pedestrians,
             "camera": {**self._camera_info, "T_world_camera": T_wc.tolist()},
             "robot": {"x": robot.x, "y": robot.y, "yaw": robot.yaw, "v": robot.v, "omega": robot.omega,
-                      "goal": self.goal.tolist(), **self._robot_limits},
+                      "goal": list(self._goal_xy), **self._robot_limits},
             "walls": self._segments.tolist(),
             "events": events,
             "time_limit": self.scene.time_limit,
         }
+        c, s = math.cos(robot.yaw), math.sin(robot.yaw)
+        dx, dy = self._goal_xy[0] - robot.x, self._goal_xy[1] - robot.y
         obs = {"image": self._image if self.world else self._black,
-               "goal": ((self.goal - xy) @ R).astype(np.float32),
+               "goal": np.array([c * dx + s * dy, c * dy - s * dx], np.float32),
                "velocity": np.array([robot.v, robot.omega], np.float32)}
         return obs, info
 
+
+@njit(cache=True)
+def _pedestrian_table(pos, vel, x, y, yaw, contact):
+    """Rows [position, velocity in the robot frame, world position, world velocity], and who touches
+    the robot (surface distance < 0). One pass: this runs every step, and at ten pedestrians
+    numpy's per-call overhead would cost more than the arithmetic."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    table = np.empty((len(pos), 8))
+    touching = np.zeros(len(pos), np.bool_)
+    for i in range(len(pos)):
+        dx, dy = pos[i, 0] - x, pos[i, 1] - y
+        table[i, 0], table[i, 1] = c * dx + s * dy, c * dy - s * dx
+        table[i, 2], table[i, 3] = c * vel[i, 0] + s * vel[i, 1], c * vel[i, 1] - s * vel[i, 0]
+        table[i, 4], table[i, 5], table[i, 6], table[i, 7] = pos[i, 0], pos[i, 1], vel[i, 0], vel[i, 1]
+        touching[i] = dx * dx + dy * dy < contact * contact
+    return table, touching

@@ -10,6 +10,7 @@ import math
 import os
 
 import numpy as np
+from numba import njit
 
 from . import _pybullet  # noqa: F401  (imported quietly first)
 import pybullet as p
@@ -99,11 +100,13 @@ class WorldRenderer:
 
     # ---------------------------------------------------------------- per step
     def set_pedestrians(self, positions: np.ndarray, yaws: np.ndarray, walked: np.ndarray, moving: np.ndarray) -> None:
-        for body, (x, y), yaw, w, m in zip(self.bodies, positions, yaws, walked, moving):
-            body.set_pose(float(x), float(y), float(yaw), float(w), bool(m))
+        for body, (x, y), yaw, w, m in zip(self.bodies, positions.tolist(), yaws.tolist(), walked.tolist(),
+                                           moving.tolist()):
+            body.set_pose(x, y, yaw, w, m)
 
-    def render(self, T_world_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """RGB image (H, W, 3) uint8 and the segmentation mask (H, W): pedestrian index, or < 0 for none."""
+    def render(self, T_world_camera: np.ndarray) -> tuple[np.ndarray, list[list[int] | None]]:
+        """RGB image (H, W, 3) uint8, and the visible 2-D box [x0, y0, x1, y1] (x1, y1 exclusive) of
+        each pedestrian in it, from the segmentation mask; None for those not seen."""
         cam = self.camera
         renderer = p.ER_BULLET_HARDWARE_OPENGL if self.renderer == "egl" else p.ER_TINY_RENDERER
         _, _, rgba, _, seg = self.client.getCameraImage(
@@ -111,24 +114,10 @@ class WorldRenderer:
             flags=p.ER_NO_SEGMENTATION_MASK if not self.bodies else 0)
         rgb = np.ascontiguousarray(np.asarray(rgba, np.uint8).reshape(cam.height, cam.width, 4)[:, :, :3])
         if not self.bodies:
-            return rgb, np.full((cam.height, cam.width), -1, np.int32)
-        seg = np.asarray(seg).reshape(cam.height, cam.width)
-        return rgb, np.where(seg >= self._first_uid, seg - self._first_uid, -1)
-
-    def boxes(self, mask: np.ndarray) -> list[list[int] | None]:
-        """Visible 2-D box [x0, y0, x1, y1] (x1, y1 exclusive) of each pedestrian, None when unseen."""
-        out: list[list[int] | None] = [None] * len(self.bodies)
-        cols = np.flatnonzero((mask >= 0).any(axis=0))
-        if not len(cols):
-            return out
-        c0, c1 = cols[0], cols[-1] + 1
-        sub = mask[:, c0:c1]  # only the columns where someone is visible
-        for k in np.unique(sub[sub >= 0]):
-            hit = sub == k
-            rows = np.flatnonzero(hit.any(axis=1))
-            xs = np.flatnonzero(hit.any(axis=0))
-            out[k] = [int(c0 + xs[0]), int(rows[0]), int(c0 + xs[-1] + 1), int(rows[-1] + 1)]
-        return out
+            return rgb, []
+        seg = np.asarray(seg, np.int32).reshape(cam.height, cam.width)
+        boxes = _boxes(seg, self._first_uid, len(self.bodies)).tolist()
+        return rgb, [box if box[0] >= 0 else None for box in boxes]
 
     def visible_fractions(self, T_world_camera: np.ndarray, positions: np.ndarray) -> np.ndarray:
         """Fraction of sample points on each body that are in the image and not hidden (see visibility)."""
@@ -144,3 +133,20 @@ class WorldRenderer:
         hidden = visibility.blocked_by_bodies(eye, pts, positions, self._heights)
         hidden |= visibility.blocked_by_walls(eye, pts, self._faces, self._face_heights)
         return (in_view & ~hidden).mean(axis=1)
+
+
+@njit(cache=True)
+def _boxes(seg, first_uid, n):
+    """Bounding box (x1, y1 exclusive) of the pixels of body ids first_uid .. first_uid + n - 1 in
+    one pass over the mask; rows of -1 for ids not in it."""
+    box = np.full((n, 4), -1, np.int64)
+    for y in range(seg.shape[0]):
+        for x in range(seg.shape[1]):
+            k = seg[y, x] - first_uid
+            if 0 <= k < n:
+                if box[k, 0] < 0:
+                    box[k, 0], box[k, 1], box[k, 2], box[k, 3] = x, y, x + 1, y + 1
+                else:
+                    box[k, 0], box[k, 2] = min(box[k, 0], x), max(box[k, 2], x + 1)
+                    box[k, 3] = y + 1  # rows come in order
+    return box

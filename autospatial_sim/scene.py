@@ -265,7 +265,7 @@ class SceneInstance:
 GROUP_SPACING = 0.75  # m between members of a group
 
 
-def _uniform(rng: np.random.Generator, region) -> np.ndarray:
+def uniform_point(rng: np.random.Generator, region) -> np.ndarray:
     (x0, x1), (y0, y1) = region
     return np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
 
@@ -276,7 +276,7 @@ def sample_point(rng: np.random.Generator, region, taken: list[np.ndarray], spec
     segs = spec.obstacle_segments
     best, best_gap = None, -np.inf
     for _ in range(tries):
-        p = _uniform(rng, region)
+        p = uniform_point(rng, region)
         gaps = [np.linalg.norm(p - q) for q in taken]
         if len(segs):
             gaps.append(point_segment_distance(p, segs).min() + clearance / 2)
@@ -302,7 +302,7 @@ def sample_scene(spec: SceneSpec, rng: np.random.Generator) -> SceneInstance:
         groups = [flow.count] if flow.group else [1] * flow.count
         for size in groups:
             anchor = sample_point(rng, flow.start, taken, spec, clearance + (size - 1) * GROUP_SPACING)
-            goal_anchor = anchor if flow.standing else _uniform(rng, flow.goal)
+            goal_anchor = anchor if flow.standing else uniform_point(rng, flow.goal)
             speed = float(rng.uniform(*flow.speed))
             group = next_group if size > 1 else None
             next_group += size > 1

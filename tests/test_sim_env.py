@@ -195,6 +195,35 @@ def test_bad_action_is_a_clear_error():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="finite"):
         env.step(np.array([np.nan, 0.0]))
+    for bad in ("go", [1.0], [1.0, 0.0, 2.0], None):
+        with pytest.raises(ValueError, match="two numbers"):
+            env.step(bad)
+    _, _, _, _, info = env.step([[0.5, 0.1]])  # any shape holding two numbers is fine
+    assert info["robot"]["v"] > 0
+
+
+def test_crowd_moves_exactly_as_pysocialforce():
+    """Without robot reaction or arrivals, the crowd is the library's own simulation, step for step
+    (the group forces it leaves out when there are no groups are exactly zero)."""
+    from autospatial_sim.crowd import import_pysocialforce
+    flow = [{"count": 6, "start": [[0.0, 10.0], [1.0, 3.0]], "goal": [[0.0, 10.0], [-3.0, -1.0]]}]
+    scene = scene_dict(react=False, flow=flow)
+    scene["walls"] = [{"segment": [-1.0, -4.0, 11.0, -4.0]}]
+    env = autospatial_sim.make_env(parse_scene(scene), camera=False)
+    env.reset(seed=3)
+    c = env.crowd
+    psf = import_pysocialforce()
+    ref = psf.Simulator(np.hstack([c.positions, c.velocities, c.goals]),
+                        obstacles=[(x0, x1, y0, y1) for x0, y0, x1, y1 in env.scene.obstacle_segments])
+    ref.peds.step_width = env.dt
+    ref.peds.initial_speeds = c.sim.peds.initial_speeds  # the at-rest quirk, handled the same way
+    ref.peds.max_speeds = c.sim.peds.max_speeds
+    assert len(ref.forces) > len(c.sim.forces)
+    for _ in range(30):
+        env.step(np.zeros(2, np.float32))
+        ref.step_once()
+        assert np.array_equal(c.positions, ref.peds.state[:, 0:2])
+    assert c.speeds.max() > 0.5  # they walked
 
 
 def test_works_inside_async_vector_env():
