@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -51,9 +52,18 @@ class CameraConfig:
         return T
 
 
-def robot_pose_matrix(x: float, y: float, yaw: float) -> np.ndarray:
+@njit(cache=True)
+def camera_in_world(x: float, y: float, yaw: float, T_robot_camera: np.ndarray) -> np.ndarray:
+    """T_world_camera of a robot at (x, y, yaw): the robot's planar pose times the mount
+    (compiled: it runs every step, and a 4x4 product in numpy costs microseconds of overhead)."""
     c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    T = T_robot_camera.copy()
+    for j in range(4):
+        T[0, j] = c * T_robot_camera[0, j] - s * T_robot_camera[1, j]
+        T[1, j] = s * T_robot_camera[0, j] + c * T_robot_camera[1, j]
+    T[0, 3] += x
+    T[1, 3] += y
+    return T
 
 
 def view_matrix(T_world_camera: np.ndarray) -> list[float]:

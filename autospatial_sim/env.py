@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium import spaces
 from numba import njit
 
-from .camera import CameraConfig, robot_pose_matrix
+from .camera import CameraConfig, camera_in_world
 from .crowd import Crowd
 from .geometry import point_segment_distance
 from .renderer import WorldRenderer
@@ -54,6 +54,7 @@ class SocialNavEnv(gym.Env):
         })
         self._camera_info = {"K": self.camera.K.tolist(), "width": width, "height": height,
                              "T_robot_camera": self.camera.T_robot_camera.tolist()}
+        self._T_robot_camera = self.camera.T_robot_camera
         self._black = np.zeros((height, width, 3), np.uint8)
         self._image = self._black
         self._segments = self.scene.obstacle_segments
@@ -138,7 +139,7 @@ class SocialNavEnv(gym.Env):
         return hits
 
     def camera_pose(self) -> np.ndarray:
-        return robot_pose_matrix(self.robot.x, self.robot.y, self.robot.yaw) @ self.camera.T_robot_camera
+        return camera_in_world(self.robot.x, self.robot.y, self.robot.yaw, self._T_robot_camera)
 
     def _observe(self, events: dict, table: np.ndarray) -> tuple[dict, dict]:
         crowd, robot = self.crowd, self.robot
@@ -150,10 +151,11 @@ class SocialNavEnv(gym.Env):
             self.world.set_pedestrians(crowd.positions, crowd.facing, crowd.walked, crowd.moving)
             self._image, boxes = self.world.render(T_wc)
             visible = self.world.visible_fractions(T_wc, crowd.positions)
-        rows = table.tolist()
-        pedestrians = [{"id": i, "position": r[0:2], "velocity": r[2:4], "bbox": b, "visible_fraction": f, "group": g,
-                        "radius": crowd.radius, "world_position": r[4:6], "world_velocity": r[6:8]}
-                       for i, r, b, f, g in zip(crowd.ids.tolist(), rows, boxes, visible.tolist(), crowd.groups)]
+        radius = crowd.radius
+        pedestrians = [{"id": i, "position": p, "velocity": v, "bbox": b, "visible_fraction": f, "group": g,
+                        "radius": radius, "world_position": wp, "world_velocity": wv}
+                       for i, (p, v, wp, wv), b, f, g in zip(crowd.ids.tolist(), table.tolist(), boxes,
+                                                             visible.tolist(), crowd.groups)]
         info: dict[str, Any] = {
             "t": round(self.t, 9), "step": self.steps, "dt": self.dt, "scene": self.scene.name,
             "episode_id": self.episode_id,
@@ -175,16 +177,17 @@ class SocialNavEnv(gym.Env):
 
 @njit(cache=True)
 def _pedestrian_table(pos, vel, x, y, yaw, contact):
-    """Rows [position, velocity in the robot frame, world position, world velocity], and who touches
-    the robot (surface distance < 0). One pass: this runs every step, and at ten pedestrians
-    numpy's per-call overhead would cost more than the arithmetic."""
+    """(n, 4, 2): position and velocity in the robot frame, world position and velocity; and who
+    touches the robot (surface distance < 0). One pass: this runs every step, and at ten
+    pedestrians numpy's per-call overhead would cost more than the arithmetic."""
     c, s = math.cos(yaw), math.sin(yaw)
-    table = np.empty((len(pos), 8))
+    table = np.empty((len(pos), 4, 2))
     touching = np.zeros(len(pos), np.bool_)
     for i in range(len(pos)):
         dx, dy = pos[i, 0] - x, pos[i, 1] - y
-        table[i, 0], table[i, 1] = c * dx + s * dy, c * dy - s * dx
-        table[i, 2], table[i, 3] = c * vel[i, 0] + s * vel[i, 1], c * vel[i, 1] - s * vel[i, 0]
-        table[i, 4], table[i, 5], table[i, 6], table[i, 7] = pos[i, 0], pos[i, 1], vel[i, 0], vel[i, 1]
+        table[i, 0, 0], table[i, 0, 1] = c * dx + s * dy, c * dy - s * dx
+        table[i, 1, 0], table[i, 1, 1] = c * vel[i, 0] + s * vel[i, 1], c * vel[i, 1] - s * vel[i, 0]
+        table[i, 2] = pos[i]
+        table[i, 3] = vel[i]
         touching[i] = dx * dx + dy * dy < contact * contact
     return table, touching
