@@ -128,7 +128,7 @@ class SocialNavEnv(gym.Env):
     # ---------------------------------------------------------------- internals
     def _pedestrian_table(self) -> tuple[np.ndarray, np.ndarray]:
         robot, crowd = self.robot, self.crowd
-        return _pedestrian_table(crowd.positions, crowd.velocities, robot.x, robot.y, robot.yaw,
+        return _table_and_contacts(crowd.positions, crowd.velocities, robot.x, robot.y, robot.yaw,
                                  robot.spec.radius + crowd.radius)
 
     def _collisions(self, touching: np.ndarray) -> list:
@@ -176,7 +176,7 @@ class SocialNavEnv(gym.Env):
 
 
 @njit(cache=True)
-def _pedestrian_table(pos, vel, x, y, yaw, contact):
+def _table_and_contacts(pos, vel, x, y, yaw, contact):
     """(n, 4, 2): position and velocity in the robot frame, world position and velocity; and who
     touches the robot (surface distance < 0). One pass: this runs every step, and at ten
     pedestrians numpy's per-call overhead would cost more than the arithmetic."""
