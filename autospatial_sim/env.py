@@ -54,7 +54,6 @@ class SocialNavEnv(gym.Env):
         })
         self._camera_info = {"K": self.camera.K.tolist(), "width": width, "height": height,
                              "T_robot_camera": self.camera.T_robot_camera.tolist()}
-        self._T_robot_camera = self.camera.T_robot_camera
         self._black = np.zeros((height, width, 3), np.uint8)
         self._image = self._black
         self._segments = self.scene.obstacle_segments
@@ -68,8 +67,7 @@ class SocialNavEnv(gym.Env):
         rng = self.np_random
         instance = sample_scene(self.scene, rng)
         self.robot = Robot(self.scene.robot, *instance.robot_start, instance.robot_yaw)
-        self.goal = instance.robot_goal
-        self._goal_xy = tuple(self.goal.tolist())
+        self.goal = tuple(instance.robot_goal.tolist())  # floats: read on every step
         self.crowd = Crowd(instance, self.dt, rng)
         # looks (clothes, heights) get their own stream, drawn whether or not there is a camera,
         # so turning the camera on never changes how the episode unfolds
@@ -93,7 +91,7 @@ class SocialNavEnv(gym.Env):
             raise ValueError(f"action must be two numbers (v, omega), got {action!r}") from None
         if not (math.isfinite(v) and math.isfinite(omega)):
             raise ValueError(f"action must be two finite numbers (v, omega), got {[v, omega]}")
-        gx, gy = self._goal_xy
+        gx, gy = self.goal
         before = math.hypot(gx - self.robot.x, gy - self.robot.y)
         self.robot.step(v, omega, self.dt)
         with np.errstate(divide="ignore", invalid="ignore"):  # the library divides by zero speeds
@@ -139,7 +137,7 @@ class SocialNavEnv(gym.Env):
         return hits
 
     def camera_pose(self) -> np.ndarray:
-        return camera_in_world(self.robot.x, self.robot.y, self.robot.yaw, self._T_robot_camera)
+        return camera_in_world(self.robot.x, self.robot.y, self.robot.yaw, self.camera.T_robot_camera)
 
     def _observe(self, events: dict, table: np.ndarray) -> tuple[dict, dict]:
         crowd, robot = self.crowd, self.robot
@@ -162,13 +160,13 @@ class SocialNavEnv(gym.Env):
             "pedestrians": pedestrians,
             "camera": {**self._camera_info, "T_world_camera": T_wc.tolist()},
             "robot": {"x": robot.x, "y": robot.y, "yaw": robot.yaw, "v": robot.v, "omega": robot.omega,
-                      "goal": list(self._goal_xy), **self._robot_limits},
+                      "goal": list(self.goal), **self._robot_limits},
             "walls": self._segments.tolist(),
             "events": events,
             "time_limit": self.scene.time_limit,
         }
         c, s = math.cos(robot.yaw), math.sin(robot.yaw)
-        dx, dy = self._goal_xy[0] - robot.x, self._goal_xy[1] - robot.y
+        dx, dy = self.goal[0] - robot.x, self.goal[1] - robot.y
         obs = {"image": self._image if self.world else self._black,
                "goal": np.array([c * dx + s * dy, c * dy - s * dx], np.float32),
                "velocity": np.array([robot.v, robot.omega], np.float32)}

@@ -7,6 +7,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from policy.cli import positive_int  # eval builds on policy: one set of argument checks
+
 EASY_SCENES = "crossing,overtaking,standing_group,walking_group"
 
 
@@ -15,13 +17,6 @@ def _csv(text: str) -> list[str]:
     if not items:
         raise argparse.ArgumentTypeError("expected a comma-separated list")
     return items
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
 
 
 def _input_errors(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
@@ -97,13 +92,13 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
                    help="comma list of oracle | straight | sfm | vlm:MODEL_DIR, shown side by side (default: oracle)")
     p.add_argument("--scenes", type=_csv, default=_csv(EASY_SCENES),
                    help=f"comma list of scene names or .toml files (default: {EASY_SCENES})")
-    p.add_argument("--episodes", type=_positive_int, default=5, help="seeds per policy and scene (default: 5)")
+    p.add_argument("--episodes", type=positive_int, default=5, help="seeds per policy and scene (default: 5)")
     p.add_argument("--seed", type=int, default=0, help="first seed; episode k uses seed + k (default: 0)")
     p.add_argument("--out", default="runs/eval", help="evaluation folder (default: runs/eval)")
     p.add_argument("--time-limit", type=float, default=None,
                    help="seconds per episode, overriding each scene's own limit")
     p.add_argument("--record", action="store_true", help="also write recordings/{episode_id}.rrd for Rerun")
-    p.add_argument("--workers", type=_positive_int, default=1,
+    p.add_argument("--workers", type=positive_int, default=1,
                    help="parallel worker processes; results do not depend on it (default: 1)")
     p.add_argument("--no-report", action="store_true", help="skip report.md and its plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -123,7 +118,7 @@ def _add_bench_spatial(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", default="test",
                    help="score records whose 'split' is this; a labels file without splits is scored whole "
                    "(default: test)")
-    p.add_argument("--limit", type=_positive_int, default=None, help="with --model: answer at most N records")
+    p.add_argument("--limit", type=positive_int, default=None, help="with --model: answer at most N records")
     p.add_argument("--save-predictions", help="with --model: also write the model's answers to this JSONL")
     p.add_argument("--out", help="write {overall, direction, zone, distance, items, ...} to this JSON file")
     p.set_defaults(func=_input_errors(_bench_spatial))
@@ -137,7 +132,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         "record one episode for Rerun and write the report. About 10 minutes on 2 cores.")
     p.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
     p.add_argument("--quick", action="store_true", help="CI size: a minute or two, numbers are not meaningful")
-    p.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default: 2)")
+    p.add_argument("--workers", type=positive_int, default=2, help="worker processes (default: 2)")
     p.add_argument("--retrain", action="store_true", help="train the tiny VLM even if OUT/model exists")
     p.set_defaults(func=_input_errors(_demo))
 

@@ -9,7 +9,7 @@ import argparse
 import sys
 
 
-def _positive_int(text: str) -> int:
+def positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
@@ -79,29 +79,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="folder for the trained model (and its checkpoints)")
     p.add_argument("--epochs", type=_positive_float, default=3.0, help="passes over the data (fractions allowed)")
     p.add_argument("--lr", type=_positive_float, default=None, help="learning rate (default: 2e-3 tiny, 2e-5 LoRA)")
-    p.add_argument("--batch-size", type=_positive_int, default=None, help="records per micro-batch (default: 8)")
-    p.add_argument("--grad-accum", type=_positive_int, default=None,
+    p.add_argument("--batch-size", type=positive_int, default=None, help="records per micro-batch (default: 8)")
+    p.add_argument("--grad-accum", type=positive_int, default=None,
                    help="micro-batches per optimizer step (default: 1 tiny, 4 otherwise)")
     p.add_argument("--lora", action=argparse.BooleanOptionalAction, default=None,
                    help="LoRA adapters instead of full training (default: on for checkpoints, off for tiny)")
-    p.add_argument("--lora-r", type=_positive_int, default=128, help="LoRA rank")
-    p.add_argument("--lora-alpha", type=_positive_int, default=256, help="LoRA alpha")
+    p.add_argument("--lora-r", type=positive_int, default=128, help="LoRA rank")
+    p.add_argument("--lora-alpha", type=positive_int, default=256, help="LoRA alpha")
     p.add_argument("--manual", type=_non_negative_int, default=None,
                    help="use at most N manual round-2 annotations (the others keep round 1 only; default: all)")
-    p.add_argument("--downsample", type=_positive_int, default=1,
+    p.add_argument("--downsample", type=positive_int, default=1,
                    help="keep one in D of the records without a manual round 2 (the paper's Dy)")
-    p.add_argument("--downsample-empty", type=_positive_int, default=1,
+    p.add_argument("--downsample-empty", type=positive_int, default=1,
                    help="of those, keep one in E of the records without any marked pedestrian")
     p.add_argument("--no-auto-round2", action="store_true", help="drop the simulator's automatic round-2 turns")
     p.add_argument("--system-prompt", action=argparse.BooleanOptionalAction, default=None,
                    help="train with the grounding system prompt (default: on for checkpoints, off for tiny)")
-    p.add_argument("--max-length", type=_positive_int, default=None,
+    p.add_argument("--max-length", type=positive_int, default=None,
                    help="truncate longer samples' text (never their image tokens; default: the model's limit)")
-    p.add_argument("--tiny-image-size", type=_positive_int, default=None,
+    p.add_argument("--tiny-image-size", type=positive_int, default=None,
                    help="tiny model: image side in pixels, a multiple of 8 (8x8 patches; default 96)")
-    p.add_argument("--save-every", type=_positive_int, default=200, help="checkpoint every N optimizer steps")
+    p.add_argument("--save-every", type=positive_int, default=200, help="checkpoint every N optimizer steps")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
-    p.add_argument("--stop-after", type=_positive_int, default=None,
+    p.add_argument("--stop-after", type=positive_int, default=None,
                    help="stop after N optimizer steps, keeping a checkpoint to --resume from")
     p.add_argument("--seed", type=int, default=0, help="seed of the model init, data order and mixing")
     p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
