@@ -18,6 +18,7 @@ import pybullet as p
 import pybullet_data
 
 from .quiet import quiet_native_output
+from .visibility import BODY_RADIUS
 
 HUMANOID_URDF = "humanoid/humanoid.urdf"
 WALK_CLIP = Path(pybullet_data.getDataPath()) / "data" / "motions" / "humanoid3d_walk.txt"
@@ -118,7 +119,7 @@ class HumanoidBody:
 class CapsuleBody:
     """A capsule with a 'nose' block at head height that shows which way the person faces."""
     kind = "capsule"
-    RADIUS = 0.22
+    RADIUS = BODY_RADIUS
 
     def __init__(self, client, style: dict):
         self.client = client

@@ -30,10 +30,6 @@ class CameraConfig:
     def fx(self) -> float:
         return (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
 
-    @property
-    def vfov_deg(self) -> float:
-        return math.degrees(2.0 * math.atan((self.height / 2.0) / self.fx))
-
     @cached_property
     def K(self) -> np.ndarray:
         """Square pixels; pixel i spans [i, i+1), so the optical axis hits (W/2, H/2)."""

@@ -1,12 +1,8 @@
-"""`AutoSpatial/SocialNav-v0`: a robot among social-force pedestrians, seen by its PyBullet camera.
-
-Observation: {"image": (H, W, 3) uint8, "goal": goal in the robot frame, "velocity": (v, omega)}.
-Action: (v, omega) within the robot's limits. The ground truth of every frame is in `info`
-(see docs/ARCHITECTURE.md). Reward (for RL users; the testbed scores episodes with `eval`):
-progress towards the goal in metres, +10 on reaching it, -10 on a collision.
-"""
+"""`AutoSpatial/SocialNav-v0`: a robot among social-force pedestrians, seen by its PyBullet camera
+(the spec is the class docstring of :class:`SocialNavEnv`)."""
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -15,41 +11,70 @@ import numpy as np
 from gymnasium import spaces
 from numba import njit
 
+from autospatial_common.geometry import point_segment_distance
+
 from .camera import CameraConfig, camera_in_world
 from .crowd import Crowd
-from .geometry import point_segment_distance
 from .renderer import WorldRenderer
 from .robot import Robot
 from .scene import SceneSpec, load_scene, sample_scene
 
 
 class SocialNavEnv(gym.Env):
+    """A unicycle robot among social-force pedestrians, seen by its PyBullet camera.
+
+    **Arguments**
+    - ``scene``: a scene name (``scenes/*.toml``), a path to a ``.toml``, or a ``SceneSpec``.
+    - ``render_mode``: None or ``"rgb_array"`` (``render()`` returns the last camera image).
+    - ``camera``: a :class:`~autospatial_sim.camera.CameraConfig` (resolution, field of view,
+      mount), ``True`` for the default one, or ``False`` to skip rendering (the image stays black
+      and every box None; the ground truth is the same).
+    - ``renderer``: ``"tiny"`` (CPU), ``"egl"`` (OpenGL through EGL) or ``"auto"``.
+    - ``react_to_robot``, ``body``, ``time_limit``: override the scene's fields of those names.
+
+    **Action**: ``Box([-v_max_back, -omega_max], [v_max, omega_max])`` float32, (v m/s, omega
+    rad/s), from the scene's robot limits; the robot tracks it within its accelerations.
+
+    **Observation** ``Dict``: ``image`` (H, W, 3) uint8, the camera without boxes; ``goal`` (2,)
+    float32, the goal in the robot frame (m); ``velocity`` (2,) float32, the robot's (v, omega).
+
+    **Reward** (for RL users; the testbed scores episodes with ``eval``): progress towards the goal
+    in metres, +10 on reaching it, -10 on a collision.
+
+    **Episode end**: terminated on a collision (surface distance < 0 to a pedestrian or a wall) or
+    on reaching the goal (within ``goal_tolerance``); truncated at the scene's time limit.
+
+    **info** (every reset and step): the ground truth of the frame, docs/ARCHITECTURE.md.
+    """
+
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
 
     def __init__(self, scene: str | SceneSpec = "crossing", render_mode: str | None = None, *,
-                 width: int = 320, height: int = 240, hfov_deg: float = 80.0, camera_height: float = 1.1,
-                 camera_pitch_deg: float = -3.0, renderer: str = "auto", camera: bool = True,
+                 camera: CameraConfig | bool = True, renderer: str = "auto",
                  react_to_robot: bool | None = None, body: str | None = None, time_limit: float | None = None):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if not isinstance(camera, (CameraConfig, bool)):
+            raise ValueError(f"camera must be a CameraConfig, True or False, got {camera!r}")
         spec = scene if isinstance(scene, SceneSpec) else load_scene(scene)
         overrides = {"react_to_robot": react_to_robot, "body": body, "time_limit": time_limit}
-        self.scene = spec.__class__(**{**spec.__dict__, **{k: v for k, v in overrides.items() if v is not None}})
+        self.scene = dataclasses.replace(spec, **{k: v for k, v in overrides.items() if v is not None})
         if self.scene.body not in ("humanoid", "capsule"):
             raise ValueError(f"body must be 'humanoid' or 'capsule', got {self.scene.body!r}")
         self.render_mode = render_mode
         self.dt = self.scene.dt
-        self.camera = CameraConfig(width=width, height=height, hfov_deg=hfov_deg, height_m=camera_height,
-                                   pitch_deg=camera_pitch_deg)
-        self.camera_enabled = camera
-        self.world = WorldRenderer(self.camera, renderer) if camera else None
-        r = self.scene.robot
-        self.action_space = spaces.Box(np.array([0.0, -r.max_angular_speed], np.float32),
-                                       np.array([r.max_speed, r.max_angular_speed], np.float32), dtype=np.float32)
+        # the camera model exists without rendering too: info["camera"] is part of the ground truth
+        self.camera = camera if isinstance(camera, CameraConfig) else CameraConfig()
+        self.world = WorldRenderer(self.camera, renderer) if camera is not False else None
+        limits = self.scene.robot.limits
+        self.action_space = spaces.Box(np.array([-limits.v_max_back, -limits.omega_max], np.float32),
+                                       np.array([limits.v_max, limits.omega_max], np.float32), dtype=np.float32)
+        width, height = self.camera.width, self.camera.height
         self.observation_space = spaces.Dict({
             "image": spaces.Box(0, 255, (height, width, 3), np.uint8),
             "goal": spaces.Box(-np.inf, np.inf, (2,), np.float32),
-            "velocity": spaces.Box(np.array([0.0, -np.inf], np.float32), np.array([np.inf, np.inf], np.float32),
+            "velocity": spaces.Box(np.array([-limits.v_max_back, -np.inf], np.float32),
+                                   np.array([np.inf, np.inf], np.float32),
                                    dtype=np.float32),
         })
         self._camera_info = {"K": self.camera.K.tolist(), "width": width, "height": height,
@@ -57,8 +82,8 @@ class SocialNavEnv(gym.Env):
         self._black = np.zeros((height, width, 3), np.uint8)
         self._image = self._black
         self._segments = self.scene.obstacle_segments
-        self._robot_limits = {k: getattr(r, k) for k in (
-            "radius", "goal_tolerance", "max_speed", "max_angular_speed", "max_accel", "max_angular_accel")}
+        r = self.scene.robot
+        self._robot_info = {"radius": r.radius, "goal_tolerance": r.goal_tolerance, **limits.to_info()}
         self._seed, self._episode = None, 0
 
     # ---------------------------------------------------------------- gym API
@@ -160,7 +185,7 @@ class SocialNavEnv(gym.Env):
             "pedestrians": pedestrians,
             "camera": {**self._camera_info, "T_world_camera": T_wc.tolist()},
             "robot": {"x": robot.x, "y": robot.y, "yaw": robot.yaw, "v": robot.v, "omega": robot.omega,
-                      "goal": list(self.goal), **self._robot_limits},
+                      "goal": list(self.goal), **self._robot_info},
             "walls": self._segments.tolist(),
             "events": events,
             "time_limit": self.scene.time_limit,

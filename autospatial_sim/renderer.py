@@ -19,7 +19,6 @@ from pybullet_utils import bullet_client
 
 from . import visibility
 from .bodies import BODY_TYPES, random_style
-from .geometry import box_segments
 from .quiet import quiet_native_output
 from .camera import CameraConfig, project, projection_matrix, view_matrix
 from .scene import SceneSpec
@@ -76,12 +75,7 @@ class WorldRenderer:
         body_type = BODY_TYPES[spec.body]
         self.bodies = [body_type(c, random_style(rng)) for _ in range(n_pedestrians)]
         self._heights = np.array([b.height for b in self.bodies])
-        faces = [np.asarray(spec.walls, float).reshape(-1, 4)]
-        heights = [np.asarray(spec.wall_heights, float)]
-        for prop in spec.props:
-            faces.append(box_segments(prop["center"], prop["size"][:2], math.radians(prop["yaw_deg"])))
-            heights.append(np.full(4, float(prop["size"][2])))
-        self._faces, self._face_heights = np.vstack(faces), np.concatenate(heights)
+        self._faces, self._face_heights = spec.obstacle_segments, spec.obstacle_heights
         # pedestrians are created last, so their body ids are one contiguous run
         ids = [b.uid for b in self.bodies]
         self._first_uid = ids[0] if ids else 0

@@ -6,11 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autospatial_common.geometry import rate_limit
+
 from .scene import RobotSpec
-
-
-def _clip(x: float, low: float, high: float) -> float:
-    return low if x < low else high if x > high else x
 
 
 @dataclass
@@ -32,11 +30,10 @@ class Robot:
 
     def step(self, v: float, omega: float, dt: float) -> None:
         """Track the commanded (v, omega) within the speed and acceleration limits, then integrate."""
-        s = self.spec
-        v_cmd = _clip(v, 0.0, s.max_speed)
-        w_cmd = _clip(omega, -s.max_angular_speed, s.max_angular_speed)
-        self.v += _clip(v_cmd - self.v, -s.max_accel * dt, s.max_accel * dt)
-        self.omega += _clip(w_cmd - self.omega, -s.max_angular_accel * dt, s.max_angular_accel * dt)
+        limits = self.spec.limits
+        v_cmd, w_cmd = limits.clip(v, omega)
+        self.v = rate_limit(self.v, v_cmd, limits.a_max, dt)
+        self.omega = rate_limit(self.omega, w_cmd, limits.alpha_max, dt)
         # exact unicycle integration over the step (arc of constant curvature)
         if abs(self.omega) > 1e-9:
             yaw_new = self.yaw + self.omega * dt

@@ -12,7 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from .geometry import box_segments, point_segment_distance
+from autospatial_common.geometry import box_segments, point_segment_distance
+from autospatial_common.limits import INFO_KEYS as LIMIT_KEYS, RobotLimits
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 
@@ -147,11 +148,8 @@ class RobotSpec:
     jitter: float
     yaw_jitter_deg: float
     radius: float
-    max_speed: float
-    max_angular_speed: float
-    max_accel: float
-    max_angular_accel: float
     goal_tolerance: float
+    limits: RobotLimits   # from the table's max_speed, max_angular_speed, max_accel, max_angular_accel
 
 
 @dataclass(frozen=True)
@@ -191,6 +189,13 @@ class SceneSpec:
             segs.append(box_segments(prop["center"], prop["size"][:2], math.radians(prop["yaw_deg"])))
         return np.vstack(segs)
 
+    @property
+    def obstacle_heights(self) -> np.ndarray:
+        """(M,) height of each segment of :attr:`obstacle_segments` (what the camera's sight lines clear)."""
+        heights = [np.asarray(self.wall_heights, float)]
+        heights += [np.full(4, float(prop["size"][2])) for prop in self.props]
+        return np.concatenate(heights)
+
 
 def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
     """Validate the parsed TOML of one scene."""
@@ -212,13 +217,21 @@ def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
         raise SceneError(f"{source}: field 'robot.goal' lies within goal_tolerance of 'robot.start'")
     return SceneSpec(
         name=top["name"], description=top["description"], time_limit=float(top["time_limit"]), dt=float(top["dt"]),
-        robot=RobotSpec(**{k: (tuple(map(float, v)) if isinstance(v, list) else float(v)) for k, v in robot.items()}),
+        robot=_robot_spec(robot),
         body=peds["body"], react_to_robot=peds["react_to_robot"], on_goal=peds["on_goal"],
         pedestrian_radius=float(peds["radius"]), flows=tuple(flows),
         walls=tuple(tuple(map(float, w["segment"])) for w in walls),
         wall_heights=tuple(float(w["height"]) for w in walls),
         wall_thickness=tuple(float(w["thickness"]) for w in walls),
         props=tuple(props), source=source)
+
+
+def _robot_spec(table: dict) -> RobotSpec:
+    """The checked ``[robot]`` table as a spec: its limits under their TOML names become one
+    :class:`RobotLimits`, the type the controller and the planners use too."""
+    values = {k: (tuple(map(float, v)) if isinstance(v, list) else float(v)) for k, v in table.items()}
+    limits = RobotLimits(**{name: values.pop(key) for name, key in LIMIT_KEYS.items()})
+    return RobotSpec(**values, limits=limits)
 
 
 def available_scenes() -> list[str]:

@@ -18,6 +18,7 @@ from autospatial_sim import make_env
 from autospatial_sim.camera import projection_matrix, view_matrix
 from autospatial_sim.crowd import import_pysocialforce
 from autospatial_sim.scene import parse_scene
+from autospatial_sim.camera import CameraConfig
 
 SCENE = {
     "name": "bench10", "time_limit": 1000.0, "dt": 0.2,
@@ -72,7 +73,7 @@ def main() -> None:
     n = parser.parse_args().steps
     rows = []
     for w, h in ((320, 240), (640, 480)):
-        env, step = make(width=w, height=h, renderer="tiny")
+        env, step = make(camera=CameraConfig(width=w, height=h), renderer="tiny")
         rows.append((f"env rendered {w}x{h}", f"raw getCameraImage {w}x{h}",
                      *interleaved_rates(step, raw_render(env), n if w == 320 else n // 3)))
     env, step = make(camera=False)

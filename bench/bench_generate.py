@@ -19,11 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from autospatial_sim import make_env
-from autospatial_sim.generate import DEFAULT_EVERY, generate_dataset
+from apps.generate import DEFAULT_EVERY, generate_dataset
+from autospatial_sim.camera import CameraConfig
 
 
 def raw_fps(scene: str, steps: int, size: tuple[int, int], seed: int) -> float:
-    env = make_env(scene, width=size[0], height=size[1])
+    env = make_env(scene, camera=CameraConfig(width=size[0], height=size[1]))
     env.reset(seed=seed)
     command = np.array([0.5, 0.0], np.float32)
     start = time.perf_counter()

@@ -52,7 +52,7 @@ def workers_ratio(policy: str, scene: str, episodes: int, record: bool) -> tuple
     rates = []
     with tempfile.TemporaryDirectory() as tmp:
         for workers in (1, 2):
-            cmd = [sys.executable, "-m", "autospatial_sim.cli", "evaluate", "--policy", policy, "--scenes", scene,
+            cmd = [sys.executable, "-m", "apps.cli", "evaluate", "--policy", policy, "--scenes", scene,
                    "--episodes", str(episodes), "--out", str(Path(tmp) / f"w{workers}"), "--workers", str(workers),
                    "--quiet", "--no-report", *(["--record"] if record else [])]
             start = time.perf_counter()

@@ -20,10 +20,11 @@ import autospatial_sim
 from eval.recorder import EpisodeRecorder
 from labeler.marking import draw_marks, select_marked
 from policy import make_policy
+from autospatial_sim.camera import CameraConfig
 
 
 def capture(scene: str, steps: int, width: int, height: int, seed: int, vlm_image: bool):
-    env = autospatial_sim.make_env(scene, width=width, height=height)
+    env = autospatial_sim.make_env(scene, camera=CameraConfig(width=width, height=height))
     policy = make_policy("oracle")
     observation, info = env.reset(seed=seed)
     policy.reset(seed=seed)

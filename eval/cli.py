@@ -1,25 +1,18 @@
-"""Subcommands of the eval package: `evaluate`, `bench-spatial`, `demo`, `replay`."""
+"""Subcommands of the eval package: `evaluate`, `bench-spatial`, `replay`."""
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from policy.cli import positive_int  # eval builds on policy: one set of argument checks
+from autospatial_common.args import add_command, csv_list, positive_int
+from autospatial_common.files import write_json
 
 EASY_SCENES = "crossing,overtaking,standing_group,walking_group"
 
 
-def _csv(text: str) -> list[str]:
-    items = [t.strip() for t in text.split(",") if t.strip()]
-    if not items:
-        raise argparse.ArgumentTypeError("expected a comma-separated list")
-    return items
-
-
-def _input_errors(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+def input_errors(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
     """Bad input (a file, a field, a name) ends the command with its message instead of a traceback."""
     def run(args: argparse.Namespace) -> int:
         from autospatial_sim import SceneError
@@ -55,7 +48,6 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _bench_spatial(args: argparse.Namespace) -> int:
-    import json
 
     from eval.spatial import answer_with_model, format_scores, score_predictions
 
@@ -69,17 +61,8 @@ def _bench_spatial(args: argparse.Namespace) -> int:
                                skip_missing=bool(args.model and args.limit))
     print(format_scores(result))
     if args.out:
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+        out = write_json(args.out, result)
         print(f"scores: {out}")
-    return 0
-
-
-def _demo(args: argparse.Namespace) -> int:
-    from eval.demo import run_demo
-
-    run_demo(args.out, quick=args.quick, workers=args.workers, retrain=args.retrain)
     return 0
 
 
@@ -88,9 +71,9 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
         "evaluate", help="run policies in closed loop over scenes x seeds and score every episode",
         description="Run each policy on each scene for N seeds (headless), write metrics.json, "
         "trajectories/ and report.md to --out. A rerun into the same folder skips finished episodes.")
-    p.add_argument("--policy", type=_csv, default=["oracle"],
+    p.add_argument("--policy", type=csv_list, default=["oracle"],
                    help="comma list of oracle | straight | sfm | vlm:MODEL_DIR, shown side by side (default: oracle)")
-    p.add_argument("--scenes", type=_csv, default=_csv(EASY_SCENES),
+    p.add_argument("--scenes", type=csv_list, default=csv_list(EASY_SCENES),
                    help=f"comma list of scene names or .toml files (default: {EASY_SCENES})")
     p.add_argument("--episodes", type=positive_int, default=5, help="seeds per policy and scene (default: 5)")
     p.add_argument("--seed", type=int, default=0, help="first seed; episode k uses seed + k (default: 0)")
@@ -102,7 +85,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
                    help="parallel worker processes; results do not depend on it (default: 1)")
     p.add_argument("--no-report", action="store_true", help="skip report.md and its plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_input_errors(_evaluate))
+    p.set_defaults(func=input_errors(_evaluate))
 
 
 def _add_bench_spatial(sub: argparse._SubParsersAction) -> None:
@@ -121,39 +104,10 @@ def _add_bench_spatial(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--limit", type=positive_int, default=None, help="with --model: answer at most N records")
     p.add_argument("--save-predictions", help="with --model: also write the model's answers to this JSONL")
     p.add_argument("--out", help="write {overall, direction, zone, distance, items, ...} to this JSON file")
-    p.set_defaults(func=_input_errors(_bench_spatial))
-
-
-def _add_demo(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "demo", help="the whole loop at small scale: data, tiny VLM, spatial bench, closed loop, report",
-        description="Generate a small dataset on the embedded default, train (or reuse) the tiny VLM, "
-        "score it on the spatial benchmark, evaluate it beside the oracle and straight baselines, "
-        "record one episode for Rerun and write the report. About 10 minutes on 2 cores.")
-    p.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
-    p.add_argument("--quick", action="store_true", help="CI size: a minute or two, numbers are not meaningful")
-    p.add_argument("--workers", type=positive_int, default=2, help="worker processes (default: 2)")
-    p.add_argument("--retrain", action="store_true", help="train the tiny VLM even if OUT/model exists")
-    p.set_defaults(func=_input_errors(_demo))
-
-
-def _add_replay(sub: argparse._SubParsersAction) -> None:
-    try:
-        replay = importlib.import_module("eval.replay")
-    except ModuleNotFoundError as err:  # written by another package's engineer
-        if err.name != "eval.replay":
-            raise
-        return
-    p = sub.add_parser("replay", help="open or convert a Rerun recording of an episode",
-                       description=(replay.__doc__ or "Replay a recorded episode.").strip(),
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    replay.add_arguments(p)
-    p.set_defaults(func=replay.main)
+    p.set_defaults(func=input_errors(_bench_spatial))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     _add_evaluate(sub)
     _add_bench_spatial(sub)
-    _add_demo(sub)
-    _add_replay(sub)
-
+    add_command(sub, "replay", "eval.replay", "open or convert a Rerun recording of an episode")

@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from autospatial_common.geometry import point_segment_distance
+
 from eval.trajectory import EpisodeSpec, TrajectoryArrays
 
 INTIMATE_M = 0.45
@@ -58,16 +60,7 @@ def wall_distances(traj: TrajectoryArrays, walls: Sequence[Sequence[float]]) -> 
     """(N,) surface distance from the robot to the nearest wall segment; +inf without walls."""
     if not walls:
         return np.full(len(traj.t), np.inf)
-    seg = np.asarray(walls, float)                     # (W, 4)
-    a, b = seg[:, :2], seg[:, 2:]
-    ab = b - a
-    p = traj.robot_xy[:, None, :]                     # (N, 1, 2)
-    length2 = np.einsum("wk,wk->w", ab, ab)
-    s = np.einsum("nwk,wk->nw", p - a, ab) / np.where(length2 > 0, length2, 1.0)
-    s = np.clip(s, 0.0, 1.0)
-    nearest = a + s[..., None] * ab                    # (N, W, 2)
-    dist = np.linalg.norm(p - nearest, axis=-1).min(axis=1)
-    return dist - traj.robot_radius
+    return point_segment_distance(traj.robot_xy, walls).min(axis=1) - traj.robot_radius
 
 
 def time_to_collision(traj: TrajectoryArrays) -> np.ndarray:

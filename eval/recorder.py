@@ -30,6 +30,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from autospatial_sim.rollout import RolloutHook, rollout
 from eval.metrics import NEAR_MISS_M
 from labeler.grounding import ground_one
 from labeler.marking import color_rgb, select_marked
@@ -427,6 +428,33 @@ def _world_extent(info: Mapping[str, Any], robot: Mapping[str, Any]) -> tuple[tu
     return (0.5 * (max(xs) + min(xs)), 0.5 * (max(ys) + min(ys))), span
 
 
+class Recording(RolloutHook):
+    """The rollout hook that records an episode to ``path``: the recorder opens at reset, named by
+    the episode's id, logs the state after reset and after every step, and closes at the end."""
+
+    def __init__(self, path: str | Path, seed: int | None = None, **recorder_kwargs: Any) -> None:
+        self.path, self.seed, self.kwargs = Path(path), seed, recorder_kwargs
+        self.recorder: EpisodeRecorder | None = None
+        self.summary: dict[str, Any] = {}
+
+    def on_reset(self, observation: Mapping[str, Any], info: Mapping[str, Any]) -> None:
+        episode_id = str(info.get("episode_id") or f"{info.get('scene', 'episode')}-s{self.seed}")
+        self.recorder = EpisodeRecorder(self.path, episode_id, scene=info.get("scene"), **self.kwargs)
+        self.recorder.log_step(observation, info, None)
+
+    def on_step(self, observation: Mapping[str, Any], info: Mapping[str, Any], output: Any) -> None:
+        assert self.recorder is not None
+        self.recorder.log_step(observation, info, output)
+
+    def on_end(self, result: Any) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Finish the file; safe to call again (also after a failed episode)."""
+        if self.recorder is not None:
+            self.summary = self.recorder.close()
+
+
 def record_episode(
     env: Any,
     policy: Any,
@@ -438,21 +466,13 @@ def record_episode(
 ) -> dict[str, Any]:
     """Run one episode of ``policy`` in ``env`` and record it to ``path``; returns the summary.
 
-    The loop is the plain Gymnasium one (reset, then act/step until terminated or truncated), so
+    The episode runs through the one rollout loop (:func:`autospatial_sim.rollout.rollout`), so
     the trajectory is the same with or without recording. ``max_steps`` is a safety cap for envs
     without a time limit.
     """
-    observation, info = env.reset(seed=seed)
-    policy.reset(seed=seed)
-    episode_id = str(info.get("episode_id") or f"{info.get('scene', 'episode')}-s{seed}")
-    with EpisodeRecorder(path, episode_id, scene=info.get("scene"), **recorder_kwargs) as recorder:
-        recorder.log_step(observation, info, None)
-        steps = 0
-        while max_steps is None or steps < max_steps:
-            output = policy.act(observation, info)
-            observation, _, terminated, truncated, info = env.step(output.command)
-            recorder.log_step(observation, info, output)
-            steps += 1
-            if terminated or truncated:
-                break
-    return {**recorder.summary(), "seed": seed, "policy": getattr(policy, "name", type(policy).__name__)}
+    recording = Recording(path, seed, **recorder_kwargs)
+    try:
+        rollout(env, policy, seed, [recording], max_steps=max_steps)
+    finally:
+        recording.close()
+    return {**recording.summary, "seed": seed, "policy": getattr(policy, "name", type(policy).__name__)}

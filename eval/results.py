@@ -21,7 +21,8 @@ from typing import Any
 
 from eval.aggregate import aggregate
 from eval.metrics import episode_metrics
-from eval.trajectory import EpisodeSpec, read_trajectory, write_atomic
+from autospatial_common.files import write_json
+from eval.trajectory import EpisodeSpec, read_trajectory
 
 METRICS_FORMAT = "autospatial-sim/metrics/v1"
 
@@ -113,8 +114,7 @@ class EvalFolder:
         return saved["row"]
 
     def save_episode(self, row: Mapping[str, Any], job: EpisodeJob, timing: Mapping[str, float]) -> None:
-        write_atomic(self.episode(job.episode_id),
-                     json.dumps({"job": job.key(), "row": row, "timing": dict(timing)}, indent=1) + "\n")
+        write_json(self.episode(job.episode_id), {"job": job.key(), "row": row, "timing": dict(timing)})
 
     def timings(self) -> dict[str, dict[str, float]]:
         """Wall-clock timing of every finished episode, by id (kept out of metrics.json)."""
@@ -130,7 +130,7 @@ class EvalFolder:
                       policies: Sequence[str], scenes: Sequence[str]) -> dict[str, Any]:
         data = {"format": METRICS_FORMAT, "config": dict(config), "episodes": list(rows),
                 "aggregate": aggregate(rows, policies, scenes)}
-        write_atomic(self.metrics_path, json.dumps(data, indent=1) + "\n")
+        write_json(self.metrics_path, data)
         return data
 
 

@@ -6,14 +6,13 @@ never on which worker ran them, so the results do not depend on the number of wo
 """
 from __future__ import annotations
 
-import multiprocessing
-import os
 import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from autospatial_common.pool import map_ordered
+from autospatial_sim.rollout import RolloutHook, rollout
 from eval.results import EpisodeJob, EvalFolder, EvaluationError, episode_row, plan_episodes
 from eval.trajectory import EpisodeSpec, step_row, write_trajectory
 
@@ -34,6 +33,19 @@ def _policy(spec: str) -> Any:
     return _POLICIES[spec]
 
 
+class TrajectoryRows(RolloutHook):
+    """One trajectory row after reset and after every step (eval/trajectory.py)."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict[str, Any]] = []
+
+    def on_reset(self, observation, info) -> None:
+        self.rows.append(step_row(info, None))
+
+    def on_step(self, observation, info, output) -> None:
+        self.rows.append(step_row(info, output))
+
+
 def run_episode(job: EpisodeJob, root: str | Path, record: bool = False) -> dict[str, Any]:
     """Run one episode to its end, write its trajectory (and recording), and return its row."""
     import autospatial_sim
@@ -43,73 +55,28 @@ def run_episode(job: EpisodeJob, root: str | Path, record: bool = False) -> dict
     policy = _policy(job.policy)
     overrides = {} if job.time_limit is None else {"time_limit": job.time_limit}
     env = autospatial_sim.make_env(job.scene, camera=record or needs_camera(job.policy), **overrides)
-    recorder = None
-    try:
-        obs, info = env.reset(seed=job.seed)
-        policy.reset(seed=job.seed)
-        spec = EpisodeSpec.from_info(info)
-        if record:
-            from eval.recorder import EpisodeRecorder
+    trajectory, recording = TrajectoryRows(), None
+    if record:
+        from eval.recorder import Recording
 
-            recorder = EpisodeRecorder(folder.recording(job.episode_id), job.episode_id, scene=job.scene)
-            recorder.log_step(obs, info, None)
-        rows = [step_row(info, None)]
-        decision_s = 0.0
-        max_steps = int(spec.time_limit / spec.dt) + 2     # the env truncates at the time limit
-        while True:
-            output = policy.act(obs, info)
-            decision_s += output.decision_time_s
-            obs, _, terminated, truncated, info = env.step(output.command)
-            rows.append(step_row(info, output))
-            if recorder is not None:
-                recorder.log_step(obs, info, output)
-            if terminated or truncated:
-                break
-            if len(rows) > max_steps:
-                raise RuntimeError(f"episode {job.episode_id}: the env did not end at its time limit")
+        recording = Recording(folder.recording(job.episode_id), job.seed)
+    try:
+        result = rollout(env, policy, job.seed, [trajectory] + ([recording] if recording else []))
     finally:
-        if recorder is not None:
-            recorder.close()
+        if recording is not None:
+            recording.close()
         env.close()
-    events = info["events"]
-    end = "collision" if events["collision"] else "goal" if events["goal_reached"] else "timeout"
-    recording = f"recordings/{job.episode_id}.rrd" if record else None
-    row = episode_row(job, spec, rows, end, recording)
-    write_trajectory(folder.trajectory(job.episode_id), rows)
+    spec = EpisodeSpec.from_info(result.info)
+    row = episode_row(job, spec, trajectory.rows, str(result.outcome),
+                      f"recordings/{job.episode_id}.rrd" if record else None)
+    write_trajectory(folder.trajectory(job.episode_id), trajectory.rows)
     folder.save_episode(row, job, {"wall_s": time.perf_counter() - started,
-                                   "decision_s": decision_s, "steps": len(rows) - 1})
+                                   "decision_s": result.decision_time_s, "steps": result.steps})
     return row
 
 
-def _init_worker(threads: int) -> None:
-    # Read by torch / BLAS at import: the workers share the machine's cores.
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ[var] = str(threads)
-
-
-def _run_jobs(jobs: Sequence[EpisodeJob], root: Path, record: bool, workers: int,
-              on_done: Callable[[dict[str, Any]], None]) -> None:
-    if workers <= 1 or len(jobs) <= 1:
-        for job in jobs:
-            on_done(run_episode(job, root, record))
-        return
-    threads = max(1, (os.cpu_count() or 1) // workers)
-    # spawn: a fresh interpreter per worker, safe with PyBullet and torch threads.
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_init_worker, initargs=(threads,)) as pool:
-        pending: dict[Future, EpisodeJob] = {pool.submit(run_episode, job, root, record): job for job in jobs}
-        try:
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    job = pending.pop(future)
-                    try:
-                        on_done(future.result())
-                    except Exception as err:
-                        raise RuntimeError(f"episode {job.episode_id} failed: {err}") from err
-        except BaseException:
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
+def _run_job(task: tuple[EpisodeJob, str, bool]) -> dict[str, Any]:
+    return run_episode(*task)
 
 
 def evaluate(policies: Sequence[str], scenes: Sequence[str], episodes: int, seed: int, out: str | Path,
@@ -138,13 +105,12 @@ def evaluate(policies: Sequence[str], scenes: Sequence[str], episodes: int, seed
         if row is not None:
             done[job.episode_id] = row
     todo = [job for job in jobs if job.episode_id not in done]
+    tasks = [(job, str(folder.root), record) for job in todo]
     with tqdm(total=len(jobs), initial=len(done), desc="evaluate", unit="episode", disable=not progress) as bar:
-        def on_done(row: dict[str, Any]) -> None:
+        for row in map_ordered(_run_job, tasks, workers, name=lambda task: f"episode {task[0].episode_id}"):
             done[row["episode_id"]] = row
             bar.set_postfix_str(f"{row['episode_id']}: {row['end']}", refresh=False)
             bar.update()
-
-        _run_jobs(todo, folder.root, record, workers, on_done)
     config = {"policies": list(policies), "policy_names": list(dict.fromkeys(j.policy_name for j in jobs)),
               "scenes": list(scenes), "episodes": episodes, "seed": seed, "time_limit": time_limit}
     return folder.write_metrics(config, [done[j.episode_id] for j in jobs],

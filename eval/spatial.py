@@ -10,11 +10,12 @@ does not mention scores 0. The score is the mean over all items (pedestrian x as
 """
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
+
+from autospatial_common.files import read_jsonl
 
 from labeler.marking import COLOR_NAMES
 from labeler.vocab import DIRECTION_CODES, DISTANCE_CODES, ZONE_CODES
@@ -113,19 +114,8 @@ def aspect_score(aspect: str, label: str, predicted: str | None) -> float:
     return 0.5 if abs(order.index(label) - order.index(predicted)) == 1 else 0.0
 
 
-def _read_jsonl(path: Path) -> list[dict[str, Any]]:
-    records = []
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except OSError as err:
-        raise SpatialDataError(f"{path}: cannot read ({err.strerror})") from None
-    for lineno, line in enumerate(lines, 1):
-        if line.strip():
-            try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError as err:
-                raise SpatialDataError(f"{path}:{lineno}: not JSON ({err.msg})") from None
-    return records
+def _read_jsonl(path: Path) -> list[Any]:
+    return [value for _, value in read_jsonl(path, SpatialDataError)]
 
 
 def _check_label(record: Any, where: str) -> None:

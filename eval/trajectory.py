@@ -15,16 +15,15 @@ its row of `metrics.json` (and in `episodes/{episode_id}.json` while a run is go
 """
 from __future__ import annotations
 
-import json
 import math
-import os
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from autospatial_common.files import atomic_write_text, jsonl_text, read_jsonl
 
 
 class TrajectoryError(ValueError):
@@ -95,39 +94,17 @@ def step_row(info: Mapping[str, Any], output: Any | None) -> dict[str, Any]:
     return row
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write a file so that it either exists complete or not at all (rename is atomic)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_trajectory(path: Path, rows: Iterable[Mapping[str, Any]]) -> None:
-    write_atomic(path, "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in rows))
+    atomic_write_text(path, jsonl_text(rows))
 
 
 def read_trajectory(path: str | Path) -> list[dict[str, Any]]:
     """Read and check a trajectory file; errors name the file, line and field."""
     path = Path(path)
     rows = []
-    with open(path, encoding="utf-8") as f:
-        for lineno, line in enumerate(f, 1):
-            if not line.strip():
-                continue
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError as err:
-                raise TrajectoryError(f"{path}:{lineno}: not JSON ({err.msg})") from None
-            check_row(row, f"{path}:{lineno}")
-            rows.append(row)
+    for lineno, row in read_jsonl(path, TrajectoryError):
+        check_row(row, f"{path}:{lineno}")
+        rows.append(row)
     if not rows:
         raise TrajectoryError(f"{path}: no steps")
     return rows

@@ -18,9 +18,10 @@ file and line; a duplicate id is an error.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
+
+from autospatial_common.files import read_jsonl
 
 from labeler.marking import COLOR_NAMES
 
@@ -56,19 +57,9 @@ def _groups_text(value, where: str) -> str:
 def load_annotations(path: str | Path) -> dict[str, Round2]:
     """Manual round-2 annotations by record id (format in this module's docstring)."""
     path = Path(path)
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except OSError as err:
-        raise ValueError(f"{path}: cannot read annotations: {err}") from None
     out: dict[str, Round2] = {}
-    for number, line in enumerate(lines, 1):
-        if not line.strip() or line.lstrip().startswith("#"):
-            continue
+    for number, item in read_jsonl(path, ValueError, comments=True):
         where = f"{path}:{number}"
-        try:
-            item = json.loads(line)
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{where}: not valid JSON: {err.msg}") from None
         if not isinstance(item, dict):
             raise ValueError(f"{where}: expected a JSON object")
         for key in ("id", "final_action", "explanation"):

@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from autospatial_common.args import positive_int
+
 
 def _pair(text: str) -> tuple[float, float]:
     try:
@@ -13,18 +15,11 @@ def _pair(text: str) -> tuple[float, float]:
     return x, y
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-    return value
-
-
 def _labeler_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("labeling")
     g.add_argument("--out", required=True, help="dataset folder to write (new, or a previous dataset folder)")
     g.add_argument("--seed", type=int, default=0, help="seed of the question/answer wording (default 0)")
-    g.add_argument("--every", type=_positive_int, default=1,
+    g.add_argument("--every", type=positive_int, default=1,
                    help="label every k-th frame; the others still feed the tracks (default 1)")
     g.add_argument("--config", metavar="JSON", help="labeler thresholds (any fields of labeler.config.LabelerConfig)")
     g.add_argument("--min-visible", type=float, help="least visible fraction of a marked pedestrian (default 0.3)")

@@ -26,10 +26,11 @@ Defaults follow SPEC section 2; the motion and interaction thresholds are this p
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from autospatial_common.files import read_json
 
 from labeler.marking import PALETTE
 
@@ -92,10 +93,7 @@ class LabelerConfig:
     def from_json(cls, path: str | Path) -> LabelerConfig:
         """Settings from a JSON object file (any subset of the fields)."""
         path = Path(path)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as err:
-            raise ValueError(f"{path}: cannot read labeler config: {err}") from None
+        data = read_json(path, ValueError, "labeler config")
         if not isinstance(data, dict):
             raise ValueError(f"{path}: labeler config must be a JSON object")
         return cls.from_dict(data, source=str(path))

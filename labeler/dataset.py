@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from autospatial_common.files import read_jsonl
+
 from labeler import vocab, vqa
 from labeler.annotations import Round2
 from labeler.config import LabelerConfig
@@ -215,14 +217,7 @@ def load_dataset(folder: str | Path) -> tuple[list[Record], dict[str, Any]]:
         manifest = json.loads(paths["manifest.json"].read_text(encoding="utf-8"))
     except json.JSONDecodeError as err:
         raise ValueError(f"{folder}: malformed JSON: {err}") from None
-    labels = {}
-    for number, line in enumerate(paths["labels.jsonl"].read_text(encoding="utf-8").splitlines(), 1):
-        if line.strip():
-            try:
-                entry = json.loads(line)
-            except json.JSONDecodeError as err:
-                raise ValueError(f"{paths['labels.jsonl']}:{number}: malformed JSON: {err.msg}") from None
-            labels[entry["id"]] = entry
+    labels = {entry["id"]: entry for _, entry in read_jsonl(paths["labels.jsonl"])}
     records = []
     for item in llava:
         if item["id"] not in labels:

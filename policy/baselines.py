@@ -12,10 +12,11 @@ from typing import Any
 
 import numpy as np
 
+from autospatial_common.geometry import closest_points_on_segments, point_segment_distance, rate_limit, wrap_angle
 from policy.actions import ALL_ACTIONS, Action
 from policy.base import Decision, Policy, baseline_decision
 from policy.controller import ActionController
-from policy.groundtruth import FrameTruth, frame_truth, point_segment_distance
+from policy.groundtruth import FrameTruth, frame_truth
 
 
 def goal_heading(goal: np.ndarray, slight_deg: float = 10.0, full_deg: float = 35.0) -> str:
@@ -102,7 +103,7 @@ class OraclePolicy(Policy):
         to_goal = truth.goal[None, :] - path[:, -1]
         bearing = np.arctan2(to_goal[:, 1], to_goal[:, 0]) - yaw_end
         reached = np.linalg.norm(to_goal, axis=1) <= goal_tolerance
-        heading = np.where(reached, 0.0, np.abs(np.arctan2(np.sin(bearing), np.cos(bearing))))
+        heading = np.where(reached, 0.0, np.abs(wrap_angle(bearing)))
         return collision + proximity - p.w_progress * progress + p.w_heading * heading
 
     def _rollouts(self, truth: FrameTruth, goal_tolerance: float) -> tuple[np.ndarray, np.ndarray]:
@@ -119,11 +120,10 @@ class OraclePolicy(Policy):
         for k in range(steps):
             v_cmd, w_cmd = targets[:, 0], targets[:, 1]
             if k >= commit:  # after the committed part, steer towards the goal at the action's speed
-                bearing = np.arctan2(truth.goal[1] - y, truth.goal[0] - x) - yaw
-                bearing = np.arctan2(np.sin(bearing), np.cos(bearing))
+                bearing = wrap_angle(np.arctan2(truth.goal[1] - y, truth.goal[0] - x) - yaw)
                 w_cmd = np.clip(2.0 * bearing, -lim.omega_max, lim.omega_max)
-            v = _ramp(v, v_cmd, lim.a_max, p.step_s)
-            w = _ramp(w, w_cmd, lim.alpha_max, p.step_s)
+            v = rate_limit(v, v_cmd, lim.a_max, p.step_s)
+            w = rate_limit(w, w_cmd, lim.alpha_max, p.step_s)
             v = np.where(done, 0.0, v)
             yaw = yaw + w * p.step_s
             x = x + v * np.cos(yaw) * p.step_s
@@ -145,12 +145,6 @@ class OraclePolicy(Policy):
             walls = point_segment_distance(flat, truth.walls).min(-1).reshape(n, steps) - truth.robot_radius
             clearance = np.minimum(clearance, walls)
         return clearance
-
-
-def _ramp(current: np.ndarray, target: np.ndarray, rate: float | None, dt: float) -> np.ndarray:
-    if rate is None:
-        return np.asarray(target, dtype=float) + 0.0 * current
-    return current + np.clip(target - current, -rate * dt, rate * dt)
 
 
 @dataclass(frozen=True)
@@ -200,11 +194,8 @@ class SocialForcePolicy(Policy):
             magnitude = p.ped_strength * np.exp(-surface / p.ped_range_m)
             force += (magnitude[:, None] * offset / np.maximum(gap, 1e-6)[:, None]).sum(0)
         if len(truth.walls):
-            origin = np.zeros((1, 2))
-            for seg in truth.walls:
-                a, b = seg[:2], seg[2:]
-                t = np.clip(np.dot(-a, b - a) / max(np.dot(b - a, b - a), 1e-12), 0.0, 1.0)
-                offset = origin[0] - (a + t * (b - a))
+            # the robot sits at the origin of its frame: the offsets point from the walls to it
+            for offset in -closest_points_on_segments(np.zeros(2), truth.walls)[0]:
                 gap = float(np.linalg.norm(offset))
                 surface = gap - truth.robot_radius
                 force += p.wall_strength * math.exp(-surface / p.wall_range_m) * offset / max(gap, 1e-6)

@@ -8,26 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-
-def positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
-    return value
+from autospatial_common.args import non_negative_int, positive_float, positive_int
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -77,8 +58,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, help="dataset folder (llava.json, labels.jsonl, images/, manifest.json)")
     p.add_argument("--model", default="tiny", help="'tiny' or a local Hugging Face checkpoint folder")
     p.add_argument("--out", required=True, help="folder for the trained model (and its checkpoints)")
-    p.add_argument("--epochs", type=_positive_float, default=3.0, help="passes over the data (fractions allowed)")
-    p.add_argument("--lr", type=_positive_float, default=None, help="learning rate (default: 2e-3 tiny, 2e-5 LoRA)")
+    p.add_argument("--epochs", type=positive_float, default=3.0, help="passes over the data (fractions allowed)")
+    p.add_argument("--lr", type=positive_float, default=None, help="learning rate (default: 2e-3 tiny, 2e-5 LoRA)")
     p.add_argument("--batch-size", type=positive_int, default=None, help="records per micro-batch (default: 8)")
     p.add_argument("--grad-accum", type=positive_int, default=None,
                    help="micro-batches per optimizer step (default: 1 tiny, 4 otherwise)")
@@ -86,7 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="LoRA adapters instead of full training (default: on for checkpoints, off for tiny)")
     p.add_argument("--lora-r", type=positive_int, default=128, help="LoRA rank")
     p.add_argument("--lora-alpha", type=positive_int, default=256, help="LoRA alpha")
-    p.add_argument("--manual", type=_non_negative_int, default=None,
+    p.add_argument("--manual", type=non_negative_int, default=None,
                    help="use at most N manual round-2 annotations (the others keep round 1 only; default: all)")
     p.add_argument("--downsample", type=positive_int, default=1,
                    help="keep one in D of the records without a manual round 2 (the paper's Dy)")

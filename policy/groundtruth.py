@@ -1,12 +1,13 @@
 """The ground truth of one frame, read from the env's ``info``, in the robot frame (for the baselines)."""
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from autospatial_common.geometry import world_to_robot
 
 
 @dataclass(frozen=True)
@@ -26,13 +27,6 @@ def _require(mapping: Mapping[str, Any], key: str, where: str) -> Any:
     if key not in mapping:
         raise KeyError(f"{where} has no {key!r}; the baselines need the env's ground truth (docs/ARCHITECTURE.md)")
     return mapping[key]
-
-
-def world_to_robot(points: np.ndarray, x: float, y: float, yaw: float) -> np.ndarray:
-    """World-frame points (..., 2) in the robot frame of pose (x, y, yaw)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    d = np.asarray(points, dtype=float) - np.array([x, y])
-    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
 
 
 def frame_truth(observation: Mapping[str, Any], info: Mapping[str, Any]) -> FrameTruth:
@@ -56,13 +50,3 @@ def frame_truth(observation: Mapping[str, Any], info: Mapping[str, Any]) -> Fram
     walls = np.concatenate([world_to_robot(walls_world[:, :2], *pose), world_to_robot(walls_world[:, 2:], *pose)],
                            axis=1)
     return FrameTruth(goal, velocity, float(robot.get("radius", 0.3)), positions, velocities, radii, walls)
-
-
-def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
-    """Distances (P, S) from points (P, 2) to segments (S, 4)."""
-    a, b = segments[None, :, :2], segments[None, :, 2:]
-    p = points[:, None, :]
-    ab = b - a
-    denom = np.maximum((ab**2).sum(-1), 1e-12)
-    t = np.clip(((p - a) * ab).sum(-1) / denom, 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)

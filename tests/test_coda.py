@@ -144,7 +144,7 @@ def test_malformed_calibration_and_pose_files_name_file_and_field(tmp_path):
     calib.write_text(_matrix_yaml("extrinsic_matrix", EXTRINSIC) + _matrix_yaml("projection_matrix", PROJECTION))
     pose_file = root / "poses" / "dense" / "0.txt"
     pose_file.write_text(pose_file.read_text() + "123.0 1 2\n")
-    with pytest.raises(coda.CodaError, match=r"0.txt:21: expected 8 numbers"):
+    with pytest.raises(coda.CodaError, match=r"0.txt:21: expected pose .* \(8 numbers\)"):
         coda.load_sequence(root, "0", RunReport())
 
 

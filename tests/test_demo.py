@@ -4,7 +4,7 @@ import json
 import pytest
 from rerun.chunk import RrdReader
 
-from eval.demo import QUICK, run_demo
+from apps.demo import QUICK, run_demo
 from eval.results import EvaluationError, load_metrics
 
 

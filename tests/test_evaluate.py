@@ -4,7 +4,7 @@ import json
 import pytest
 
 import eval.runner as runner
-from autospatial_sim.cli import main as cli_main
+from apps.cli import main as cli_main
 from eval.results import EvaluationError, load_metrics, plan_episodes, recompute_metrics
 from eval.trajectory import read_trajectory
 

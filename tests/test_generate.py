@@ -2,7 +2,7 @@
 
 import pytest
 
-from autospatial_sim import generate
+from apps import generate
 from labeler import vqa
 from labeler.dataset import load_dataset
 from policy.actions import parse_action

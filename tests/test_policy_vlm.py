@@ -7,6 +7,7 @@ from policy.actions import STOP, Action
 from policy.answer import parse_answer
 from policy.tiny import TinyConfig, build_tiny_model
 from policy.vlm import VLMPolicy, goal_sentence
+from autospatial_sim.camera import CameraConfig
 
 SMALL = TinyConfig(image_size=32, patch_size=8, vision_hidden=16, vision_layers=1, vision_heads=2, text_hidden=32,
                    text_layers=1, text_heads=2, text_kv_heads=1, text_intermediate=64, vocab_size=400)
@@ -18,7 +19,7 @@ def tiny_dir(tmp_path_factory):
 
 
 def test_untrained_vlm_drives_an_episode_end_to_end(tiny_dir):
-    env = autospatial_sim.make_env("crossing", time_limit=1.6, width=64, height=48)
+    env = autospatial_sim.make_env("crossing", time_limit=1.6, camera=CameraConfig(width=64, height=48))
     try:
         obs, info = env.reset(seed=0)
         policy = make_policy(f"vlm:{tiny_dir}", decision_period=3, max_new_tokens=6)

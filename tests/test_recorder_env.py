@@ -13,6 +13,7 @@ from eval.recorder import EpisodeRecorder, record_episode
 from eval.trajectory import EpisodeSpec, step_row
 from policy import make_policy
 from test_recorder import read_rrd, strict_rerun  # noqa: F401  (strict_rerun: autouse fixture)
+from autospatial_sim.camera import CameraConfig
 
 VGA_STEPS = 12
 
@@ -21,7 +22,7 @@ VGA_STEPS = 12
 def vga_frames():
     """(observation, info, output) of one oracle episode prefix at 640x480: rendering is the slow part,
     so the frames are captured once and recorded several times."""
-    env = autospatial_sim.make_env("crossing", width=640, height=480)
+    env = autospatial_sim.make_env("crossing", camera=CameraConfig(width=640, height=480))
     policy = make_policy("oracle")
     observation, info = env.reset(seed=0)
     policy.reset(seed=0)
@@ -127,7 +128,7 @@ def test_recording_changes_neither_trajectory_nor_metrics(tmp_path):
         observation, _, terminated, truncated, info = plain_env.step(policy.act(observation, info).command)
         if terminated or truncated:
             break
-    recorded_env = autospatial_sim.make_env("crossing", width=160, height=120)
+    recorded_env = autospatial_sim.make_env("crossing", camera=CameraConfig(width=160, height=120))
     record_episode(_Tap(recorded_env, recorded_log), _Tap(make_policy("oracle"), recorded_log),
                    tmp_path / "ep.rrd", seed=seed, max_steps=steps)
     plain_env.close(), recorded_env.close()

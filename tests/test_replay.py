@@ -47,7 +47,7 @@ def test_no_viewer_prints_summary_and_how_to_open(recording, capsys):
 
 
 def test_the_cli_subcommand_runs_replay(recording, capsys):
-    from autospatial_sim.cli import main as cli_main
+    from apps.cli import main as cli_main
 
     assert cli_main(["replay", str(recording), "--no-viewer"]) == 0
     assert "steps: 13 (0..12)" in capsys.readouterr().out

@@ -165,7 +165,7 @@ def test_the_labelers_own_round1_answers_score_one():
 
 
 def test_cli_bench_spatial_prints_and_writes_scores(tmp_path, capsys):
-    from autospatial_sim.cli import main as cli_main
+    from apps.cli import main as cli_main
 
     labels = tmp_path / "labels.jsonl"
     labels.write_text(json.dumps({"id": "a", "pedestrians": [ped("red", "left", "far", "W")]}) + "\n")

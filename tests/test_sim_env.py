@@ -13,8 +13,9 @@ from gymnasium.utils.env_checker import check_env
 
 import autospatial_sim
 from autospatial_sim.scene import available_scenes, parse_scene
+from autospatial_sim.camera import CameraConfig
 
-SMALL = {"width": 160, "height": 120}
+SMALL = {"camera": CameraConfig(width=160, height=120)}
 
 
 def scene_dict(**peds):
@@ -59,7 +60,7 @@ def test_same_seed_same_images_and_tracks():
 
 
 def test_projected_centre_falls_inside_visible_box():
-    env = autospatial_sim.make_env("dense_crowd", width=320, height=240)
+    env = autospatial_sim.make_env("dense_crowd", camera=CameraConfig(width=320, height=240))
     checked = 0
     for seed in (1, 2):
         obs, info = env.reset(seed=seed)
@@ -83,7 +84,7 @@ def test_projected_centre_falls_inside_visible_box():
 def test_camera_intrinsics_match_renderer_on_a_known_point():
     """A standing person straight ahead: its box is centred on cx, as K says."""
     spec = parse_scene(scene_dict(flow=[{"count": 1, "start": [[6.0, 6.0], [0.0, 0.0]], "standing": True}]))
-    env = autospatial_sim.make_env(spec, width=320, height=240, camera_pitch_deg=0.0)
+    env = autospatial_sim.make_env(spec, camera=CameraConfig(width=320, height=240, pitch_deg=0.0))
     _, info = env.reset(seed=0)
     x0, _, x1, _ = info["pedestrians"][0]["bbox"]
     assert abs((x0 + x1) / 2 - info["camera"]["K"][0][2]) <= 3
@@ -266,8 +267,8 @@ def test_dwell_makes_pedestrians_stop_then_walk_on():
 def test_camera_on_or_off_gives_the_same_episode():
     """Looks are drawn from their own stream: rendering never shifts the crowd's randomness."""
     tracks = []
-    for camera in (True, False):
-        env = autospatial_sim.make_env("doorway", camera=camera, **SMALL)  # doorway replaces people
+    for camera in (SMALL["camera"], False):
+        env = autospatial_sim.make_env("doorway", camera=camera)  # doorway replaces people
         _, t, info = run(env, 100, command=(0.0, 0.0))
         tracks.append(t)
     assert max(p["id"] for p in info["pedestrians"]) >= 2  # someone was replaced by a new person

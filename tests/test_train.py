@@ -178,7 +178,7 @@ def test_answer_spatial_asks_the_test_records(trained, dataset, tmp_path):
 
 
 def test_train_cli_reports_bad_input(tmp_path):
-    run = subprocess.run([sys.executable, "-m", "autospatial_sim.cli", "train", "--data", str(tmp_path / "none"),
+    run = subprocess.run([sys.executable, "-m", "apps.cli", "train", "--data", str(tmp_path / "none"),
                           "--out", str(tmp_path / "m")], capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and "not a dataset folder" in run.stderr
 

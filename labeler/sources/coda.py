@@ -40,7 +40,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
+from autospatial_common.files import read_number_table
 from labeler.model import Camera, Frame, Pedestrian, SequenceData
 from labeler.pipeline import DamagedFrame, RunReport
 
@@ -67,11 +69,6 @@ class Calibration:
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
-    try:
-        import yaml
-    except ImportError:
-        raise CodaError("reading CODa calibrations needs PyYAML (pip install pyyaml)") from None
-
     if not path.is_file():
         raise CodaError(f"{path}: missing file")
     try:
@@ -113,24 +110,7 @@ def read_calibration(root: Path, seq: str) -> Calibration:
 
 
 def _read_table(path: Path, columns: int, what: str) -> np.ndarray:
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except OSError as err:
-        raise CodaError(f"{path}: cannot read {what}: {err}") from None
-    rows = []
-    for number, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            values = [float(v) for v in line.split()]
-        except ValueError:
-            values = []
-        if len(values) != columns or not all(map(math.isfinite, values)):
-            raise CodaError(f"{path}:{number}: expected {columns} numbers ({what}), got {line.strip()!r}")
-        rows.append(values)
-    if not rows:
-        raise CodaError(f"{path}: empty {what} file")
-    return np.array(rows)
+    return np.array(read_number_table(path, columns, CodaError, what))
 
 
 def read_timestamps(root: Path, seq: str) -> np.ndarray:

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from autospatial_common.files import read_number_table
+
 from labeler.model import Camera, Frame, Pedestrian, SequenceData
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data" / "eth_ucy"
@@ -58,28 +60,7 @@ def resolve_file(name: str | Path) -> Path:
 
 def read_tracks(path: str | Path) -> np.ndarray:
     """Rows ``(frame_id, pedestrian_id, x, y)`` as a float array; malformed lines are errors."""
-    path = Path(path)
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except OSError as err:
-        raise ValueError(f"{path}: cannot read: {err}") from None
-    rows = []
-    for number, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        parts = line.split()
-        try:
-            if len(parts) != 4:
-                raise ValueError
-            rows.append([float(v) for v in parts])
-        except ValueError:
-            raise ValueError(f"{path}:{number}: expected 'frame pedestrian x y' (4 numbers), got {line!r}") from None
-    if not rows:
-        raise ValueError(f"{path}: no trajectory rows")
-    data = np.array(rows)
-    if not np.isfinite(data).all():
-        raise ValueError(f"{path}: non-finite values")
-    return data
+    return np.array(read_number_table(path, 4, ValueError, "'frame pedestrian x y'"))
 
 
 def robot_path(tracks: np.ndarray, robot: VirtualRobot) -> tuple[np.ndarray, np.ndarray]:

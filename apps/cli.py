@@ -1,4 +1,5 @@
-"""The `autospatial-sim` command line: one program, subcommands registered by each package."""
+"""The `autospatial-sim` command line: one program; each package registers its own subcommands,
+and the applications that wire packages together (generate, demo, dagger) are registered here."""
 from __future__ import annotations
 
 import argparse
@@ -7,7 +8,7 @@ import sys
 
 # Each module has `register(subparsers)`; it adds its subcommands and sets `func` on them.
 # Imports inside the handlers stay lazy so `autospatial-sim --help` does not load torch.
-COMMAND_MODULES = ("autospatial_sim.commands", "labeler.cli", "policy.cli", "eval.cli")
+COMMAND_MODULES = ("autospatial_sim.commands", "labeler.cli", "policy.cli", "eval.cli", "apps.commands")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -18,13 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as err:  # a package still under construction
-            if err.name != name:
-                raise
-            continue
-        module.register(sub)
+        importlib.import_module(name).register(sub)
     return parser
 
 

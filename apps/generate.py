@@ -13,7 +13,6 @@ written in (scene, episode, frame) order, so --workers and --backend never chang
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import sys
 import zlib
 from dataclasses import dataclass
@@ -22,8 +21,11 @@ from typing import Any
 
 import numpy as np
 
+from autospatial_common.args import non_negative_int, positive_int
+from autospatial_common.pool import BACKENDS, check_backend, map_ordered
+from autospatial_sim.rollout import RolloutHook
+
 DEFAULT_EVERY = 5
-RAY_MISSING = "--backend ray needs the 'ray' package (pip install ray); or use --backend local"
 
 
 @dataclass(frozen=True)
@@ -50,76 +52,48 @@ def episode_seed(seed: int, scene: str, index: int) -> int:
     return int(np.random.SeedSequence(entropy).generate_state(1)[0])
 
 
+class LabelFrames(RolloutHook):
+    """Keeps every state the policy acted on as a labeler frame; every ``every``-th one is
+    labelled, with its camera image and the action the policy chose there."""
+
+    def __init__(self, every: int) -> None:
+        self.every, self.frames = every, []
+
+    def on_act(self, observation, info, output) -> None:
+        from labeler.model import frames_from_info
+
+        (frame,) = frames_from_info([info])
+        frame.label = info["step"] % self.every == 0
+        if frame.label:
+            frame.image = observation["image"].copy()
+            frame.action = output.action.phrase()
+        self.frames.append(frame)
+
+
 def run_episode(task: EpisodeTask) -> tuple[list, dict[str, Any]]:
     """One episode: simulate, label every ``task.every`` steps, write its images; returns its
     records (in frame order) and its manifest entry."""
     from autospatial_sim import make_env
+    from autospatial_sim.camera import CameraConfig
+    from autospatial_sim.rollout import rollout
     from labeler.config import LabelerConfig
-    from labeler.model import SequenceData, frames_from_info
+    from labeler.model import SequenceData
     from labeler.pipeline import RunReport, records_of_sequence
     from policy import make_policy
 
-    size = {"width": task.image_size[0], "height": task.image_size[1]} if task.image_size else {}
-    env = make_env(task.scene, **size)
-    policy = make_policy(task.policy)
+    camera = CameraConfig(width=task.image_size[0], height=task.image_size[1]) if task.image_size else True
+    env = make_env(task.scene, camera=camera)
+    frames = LabelFrames(task.every)
     try:
-        observation, info = env.reset(seed=task.env_seed)
-        policy.reset(seed=task.env_seed)
-        frames, outcome = [], "running"
-        while True:
-            output = policy.act(observation, info)
-            (frame,) = frames_from_info([info])
-            frame.label = info["step"] % task.every == 0
-            if frame.label:
-                frame.image = observation["image"].copy()
-                frame.action = output.action.phrase()
-            frames.append(frame)
-            if task.max_steps is not None and info["step"] >= task.max_steps:
-                outcome = "max_steps"
-                break
-            observation, _, terminated, truncated, info = env.step(output.command)
-            if terminated or truncated:
-                events = info["events"]
-                outcome = "collision" if events["collision"] else "goal_reached" if events["goal_reached"] else "timeout"
-                break
+        result = rollout(env, make_policy(task.policy), task.env_seed, [frames], max_steps=task.max_steps)
     finally:
         env.close()
-    sequence = SequenceData(task.name, "simulator", frames)
-    report = RunReport()
+    sequence = SequenceData(task.name, "simulator", frames.frames)
     records = records_of_sequence(sequence, LabelerConfig.from_dict(task.labeler), task.dataset_seed,
-                                  out_dir=Path(task.out), report=report)
-    entry = {"episode": task.name, "scene": task.scene, "env_seed": task.env_seed, "steps": len(frames) - 1,
-             "outcome": outcome, "records": len(records)}
+                                  out_dir=Path(task.out), report=RunReport())
+    entry = {"episode": task.name, "scene": task.scene, "env_seed": task.env_seed, "steps": result.steps,
+             "outcome": str(result.outcome), "records": len(records)}
     return records, entry
-
-
-def _run_local(tasks: list[EpisodeTask], workers: int):
-    if workers == 1:
-        yield from map(run_episode, tasks)
-        return
-    import multiprocessing as mp
-
-    # spawn: no renderer state is ever shared with a forked child
-    with mp.get_context("spawn").Pool(workers) as pool:
-        yield from pool.imap(run_episode, tasks)
-
-
-def _run_ray(tasks: list[EpisodeTask], workers: int):
-    try:
-        import ray
-    except ImportError:
-        raise RuntimeError(RAY_MISSING) from None
-    started = not ray.is_initialized()
-    if started:
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-    try:
-        remote = ray.remote(run_episode)
-        refs = [remote.remote(task) for task in tasks]
-        for ref in refs:  # in task order, whatever order they finish in
-            yield ray.get(ref)
-    finally:
-        if started:
-            ray.shutdown()
 
 
 def generate_dataset(scenes: list[str] | str, episodes: int, seed: int, out: str | Path, workers: int = 1,
@@ -145,10 +119,7 @@ def generate_dataset(scenes: list[str] | str, episodes: int, seed: int, out: str
         raise ValueError("episodes, every and workers must be >= 1")
     if policy.startswith("vlm"):
         raise ValueError("generate drives the robot with a baseline (oracle, sfm, straight), not a VLM")
-    if backend not in ("local", "ray"):
-        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
-    if backend == "ray" and importlib.util.find_spec("ray") is None:
-        raise RuntimeError(RAY_MISSING)
+    check_backend(backend)
     cfg = config or LabelerConfig()
     if min_visible is not None:
         cfg = LabelerConfig.from_dict({**cfg.to_dict(), "min_visible": min_visible})
@@ -156,10 +127,9 @@ def generate_dataset(scenes: list[str] | str, episodes: int, seed: int, out: str
     tasks = [EpisodeTask(scene, i, episode_seed(seed, scene, i), str(writer.out), every, int(seed),
                          tuple(image_size) if image_size else None, cfg.to_dict(), policy, max_steps)
              for scene in scenes for i in range(episodes)]
-    runner = _run_ray if backend == "ray" else _run_local
     entries = []
     bar = tqdm(total=len(tasks), desc="generate", unit="episode", disable=not progress)
-    for records, entry in runner(tasks, min(workers, len(tasks))):
+    for records, entry in map_ordered(run_episode, tasks, workers, backend, name=lambda t: f"episode {t.name}"):
         writer.extend(records)
         entries.append(entry)
         bar.update(1)
@@ -185,13 +155,13 @@ def _size(text: str) -> tuple[int, int]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenes", required=True, help="comma-separated scene names, e.g. crossing,overtaking")
-    parser.add_argument("--episodes", type=int, required=True, help="episodes per scene")
+    parser.add_argument("--episodes", type=positive_int, required=True, help="episodes per scene")
     parser.add_argument("--seed", type=int, default=0, help="dataset seed: episode seeds and wording (default 0)")
     parser.add_argument("--out", required=True, help="dataset folder to write (new, or a previous dataset folder)")
-    parser.add_argument("--workers", type=int, default=1, help="parallel episode processes (default 1)")
-    parser.add_argument("--backend", choices=("local", "ray"), default="local",
+    parser.add_argument("--workers", type=positive_int, default=1, help="parallel episode processes (default 1)")
+    parser.add_argument("--backend", choices=BACKENDS, default="local",
                         help="local: multiprocessing; ray: Ray tasks (needs ray installed)")
-    parser.add_argument("--every", type=int, default=DEFAULT_EVERY,
+    parser.add_argument("--every", type=positive_int, default=DEFAULT_EVERY,
                         help=f"label a frame every K env steps (default {DEFAULT_EVERY})")
     parser.add_argument("--image-size", type=_size, metavar="WxH", help="camera image size (default: the env's)")
     parser.add_argument("--policy", default="oracle", choices=("oracle", "sfm", "straight"),
@@ -199,7 +169,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-visible", type=float,
                         help="least visible fraction of a labelled pedestrian (default 0.3)")
     parser.add_argument("--config", metavar="JSON", help="labeler thresholds (fields of labeler.config.LabelerConfig)")
-    parser.add_argument("--max-steps", type=int, help="cut every episode after this many steps")
+    parser.add_argument("--max-steps", type=non_negative_int, help="cut every episode after this many steps")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

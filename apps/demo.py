@@ -1,4 +1,5 @@
-"""`autospatial-sim demo`: the whole loop at small scale on the embedded default.
+"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (about 10
+minutes on 2 cores; --quick is the CI size).
 
     OUT/data/            a small simulated spatial VQA dataset, split train/test by episode
     OUT/model/           the tiny VLM fine-tuned on it (reused when already trained on this data)
@@ -11,6 +12,7 @@ Each stage skips what a previous run of the same plan in OUT already finished.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import shutil
 import time
@@ -80,7 +82,7 @@ def _check_plan(out: Path, plan: DemoPlan) -> None:
 
 def make_dataset(out: Path, plan: DemoPlan, workers: int) -> Path:
     """Generate the dataset and tag a train/test split (episodes never straddle the split)."""
-    from autospatial_sim.generate import generate_dataset
+    from apps.generate import generate_dataset
     from labeler.tools import split_folder
 
     data = out / "data"
@@ -139,9 +141,9 @@ def evaluate_policies(out: Path, model: Path, plan: DemoPlan, workers: int) -> d
 def record_one(out: Path, model: Path, plan: DemoPlan) -> Path:
     """One VLM episode recorded for Rerun (the first evaluation scene and seed)."""
     import autospatial_sim
-    from policy import make_policy
-
+    from autospatial_common.files import partial_path
     from eval.recorder import record_episode
+    from policy import make_policy
 
     scene = plan.eval_scenes[0]
     path = out / "recordings" / f"vlm-{scene}-s{plan.seed}.rrd"
@@ -151,7 +153,7 @@ def record_one(out: Path, model: Path, plan: DemoPlan) -> Path:
     overrides = {"time_limit": plan.time_limit} if plan.time_limit else {}
     env = autospatial_sim.make_env(scene, **overrides)
     try:
-        tmp = path.with_name(f".{path.name}.partial.rrd")
+        tmp = partial_path(path)
         record_episode(env, make_policy(f"vlm:{model}"), tmp, plan.seed)
         tmp.replace(path)
     finally:
@@ -204,3 +206,23 @@ def run_demo(out: str | Path = "runs/demo", quick: bool = False, workers: int = 
         print(f"  {name:<15} {path}")
     print(f"  replay with:    autospatial-sim replay {recording}")
     return {**paths, "report": report, "summary": summary}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from autospatial_common.args import positive_int
+
+    p.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
+    p.add_argument("--quick", action="store_true", help="CI size: a minute or two, numbers are not meaningful")
+    p.add_argument("--workers", type=positive_int, default=2, help="worker processes (default: 2)")
+    p.add_argument("--retrain", action="store_true", help="train the tiny VLM even if OUT/model exists")
+
+
+def main(args: argparse.Namespace) -> int:
+    from eval.cli import input_errors
+
+    @input_errors
+    def run(a: argparse.Namespace) -> int:
+        run_demo(a.out, quick=a.quick, workers=a.workers, retrain=a.retrain)
+        return 0
+
+    return run(args)
