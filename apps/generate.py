@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from autospatial_common.args import non_negative_int, positive_int
+from autospatial_common.args import fraction, non_negative_int, positive_int
 from autospatial_common.pool import BACKENDS, check_backend, map_ordered
 from autospatial_sim.rollout import RolloutHook
 
@@ -156,7 +156,7 @@ def _size(text: str) -> tuple[int, int]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenes", required=True, help="comma-separated scene names, e.g. crossing,overtaking")
     parser.add_argument("--episodes", type=positive_int, required=True, help="episodes per scene")
-    parser.add_argument("--seed", type=int, default=0, help="dataset seed: episode seeds and wording (default 0)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="dataset seed: episode seeds and wording (default 0)")
     parser.add_argument("--out", required=True, help="dataset folder to write (new, or a previous dataset folder)")
     parser.add_argument("--workers", type=positive_int, default=1, help="parallel episode processes (default 1)")
     parser.add_argument("--backend", choices=BACKENDS, default="local",
@@ -166,7 +166,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image-size", type=_size, metavar="WxH", help="camera image size (default: the env's)")
     parser.add_argument("--policy", default="oracle", choices=("oracle", "sfm", "straight"),
                         help="baseline that drives the robot and gives the round-2 action (default oracle)")
-    parser.add_argument("--min-visible", type=float,
+    parser.add_argument("--min-visible", type=fraction,
                         help="least visible fraction of a labelled pedestrian (default 0.3)")
     parser.add_argument("--config", metavar="JSON", help="labeler thresholds (fields of labeler.config.LabelerConfig)")
     parser.add_argument("--max-steps", type=non_negative_int, help="cut every episode after this many steps")

@@ -48,6 +48,20 @@ def fraction(text: str) -> float:
     return value
 
 
+def percent(text: str) -> int:
+    value = _number(text, int)
+    if not 1 <= value <= 100:
+        raise argparse.ArgumentTypeError(f"must be in [1, 100], got {value}")
+    return value
+
+
+def field_of_view(text: str) -> float:
+    value = _number(text, float)
+    if not 10.0 <= value <= 170.0:
+        raise argparse.ArgumentTypeError(f"must be in [10, 170] degrees, got {value}")
+    return value
+
+
 def csv_list(text: str) -> list[str]:
     items = [t.strip() for t in text.split(",") if t.strip()]
     if not items:

@@ -12,6 +12,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from autospatial_common.args import non_negative_int, positive_int
+
 from .rollout import RolloutHook
 
 
@@ -55,11 +57,11 @@ class KeepFrames(RolloutHook):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", default="crossing", help="scene name (see scenes/) or path to a .toml (default: crossing)")
-    parser.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="episode seed (default: 0)")
     parser.add_argument("--out", default="runs/preview", help="output folder (default: runs/preview)")
-    parser.add_argument("--frames", type=int, default=4, help="camera frames to save, evenly spread (default: 4)")
-    parser.add_argument("--width", type=int, default=320, help="camera width in pixels (default: 320)")
-    parser.add_argument("--height", type=int, default=240, help="camera height in pixels (default: 240)")
+    parser.add_argument("--frames", type=positive_int, default=4, help="camera frames to save, evenly spread (default: 4)")
+    parser.add_argument("--width", type=positive_int, default=320, help="camera width in pixels (default: 320)")
+    parser.add_argument("--height", type=positive_int, default=240, help="camera height in pixels (default: 240)")
 
 
 def main(args: argparse.Namespace) -> int:

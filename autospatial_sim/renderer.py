@@ -124,8 +124,7 @@ class WorldRenderer:
         uv, depth = project(pts.reshape(-1, 3), T_world_camera, cam.K)
         in_view = ((depth > cam.near) & (depth < cam.far) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width)
                    & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)).reshape(pts.shape[:2])
-        hidden = visibility.blocked_by_bodies(eye, pts, positions, self._heights)
-        hidden |= visibility.blocked_by_walls(eye, pts, self._faces, self._face_heights)
+        hidden = visibility.hidden_points(eye, pts, positions, self._heights, self._faces, self._face_heights)
         return (in_view & ~hidden).mean(axis=1)
 
 

@@ -30,45 +30,48 @@ def sample_points(eye: np.ndarray, positions: np.ndarray, heights: np.ndarray) -
 
 
 @njit(cache=True)
-def blocked_by_bodies(eye: np.ndarray, pts: np.ndarray, positions: np.ndarray, heights: np.ndarray) -> np.ndarray:
-    """(n, k) True where another pedestrian's cylinder stands between the eye and the point."""
-    n, k, _ = pts.shape
-    out = np.zeros((n, k), np.bool_)
-    for i in range(n):
-        for a in range(k):
-            dx, dy, dz = pts[i, a, 0] - eye[0], pts[i, a, 1] - eye[1], pts[i, a, 2] - eye[2]
-            len_sq = max(dx * dx + dy * dy, 1e-12)
-            for m in range(len(positions)):
-                if m == i:
-                    continue  # a body does not hide itself
-                cx, cy = positions[m, 0] - eye[0], positions[m, 1] - eye[1]
-                t = (dx * cx + dy * cy) / len_sq  # closest approach along the sight line
-                ex, ey = dx * t - cx, dy * t - cy
-                z = eye[2] + t * dz
-                if 0.0 < t < 1.0 and ex * ex + ey * ey < BODY_RADIUS**2 and 0.0 <= z <= heights[m]:
-                    out[i, a] = True
-                    break
-    return out
+def _behind_body(eye, point, i, positions, heights) -> bool:
+    """A pedestrian other than ``i`` (an upright cylinder) stands between the eye and the point."""
+    dx, dy, dz = point[0] - eye[0], point[1] - eye[1], point[2] - eye[2]
+    len_sq = max(dx * dx + dy * dy, 1e-12)
+    for m in range(len(positions)):
+        if m == i:
+            continue  # a body does not hide itself
+        cx, cy = positions[m, 0] - eye[0], positions[m, 1] - eye[1]
+        t = (dx * cx + dy * cy) / len_sq  # closest approach along the sight line
+        ex, ey = dx * t - cx, dy * t - cy
+        z = eye[2] + t * dz
+        if 0.0 < t < 1.0 and ex * ex + ey * ey < BODY_RADIUS**2 and 0.0 <= z <= heights[m]:
+            return True
+    return False
 
 
 @njit(cache=True)
-def blocked_by_walls(eye: np.ndarray, pts: np.ndarray, walls: np.ndarray, wall_heights: np.ndarray) -> np.ndarray:
-    """(n, k) True where a wall or prop face (segment x height) crosses the sight line."""
+def _behind_wall(eye, point, walls, wall_heights) -> bool:
+    """A wall or prop face (segment x height) crosses the sight line from the eye to the point."""
+    dx, dy = point[0] - eye[0], point[1] - eye[1]
+    for w in range(len(walls)):
+        ax, ay = walls[w, 0] - eye[0], walls[w, 1] - eye[1]
+        ex, ey = walls[w, 2] - walls[w, 0], walls[w, 3] - walls[w, 1]
+        denom = dx * ey - dy * ex
+        if abs(denom) < 1e-12:
+            continue  # parallel: a face seen edge-on hides nothing
+        t = (ax * ey - ay * ex) / denom  # along the sight line
+        s = (ax * dy - ay * dx) / denom  # along the wall
+        z = eye[2] + t * (point[2] - eye[2])
+        if 0.0 < t < 1.0 and 0.0 <= s <= 1.0 and z <= wall_heights[w]:
+            return True
+    return False
+
+
+@njit(cache=True)
+def hidden_points(eye: np.ndarray, pts: np.ndarray, positions: np.ndarray, heights: np.ndarray,
+                  walls: np.ndarray, wall_heights: np.ndarray) -> np.ndarray:
+    """(n, k) True where another pedestrian, a wall or a prop hides sample point k of pedestrian n."""
     n, k, _ = pts.shape
     out = np.zeros((n, k), np.bool_)
     for i in range(n):
         for a in range(k):
-            dx, dy = pts[i, a, 0] - eye[0], pts[i, a, 1] - eye[1]
-            for w in range(len(walls)):
-                ax, ay = walls[w, 0] - eye[0], walls[w, 1] - eye[1]
-                ex, ey = walls[w, 2] - walls[w, 0], walls[w, 3] - walls[w, 1]
-                denom = dx * ey - dy * ex
-                if abs(denom) < 1e-12:
-                    continue  # parallel: a face seen edge-on hides nothing
-                t = (ax * ey - ay * ex) / denom  # along the sight line
-                s = (ax * dy - ay * dx) / denom  # along the wall
-                z = eye[2] + t * (pts[i, a, 2] - eye[2])
-                if 0.0 < t < 1.0 and 0.0 <= s <= 1.0 and z <= wall_heights[w]:
-                    out[i, a] = True
-                    break
+            out[i, a] = (_behind_body(eye, pts[i, a], i, positions, heights)
+                         or _behind_wall(eye, pts[i, a], walls, wall_heights))
     return out

@@ -6,7 +6,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from autospatial_common.args import add_command, csv_list, positive_int
+from autospatial_common.args import add_command, csv_list, non_negative_int, positive_float, positive_int
 from autospatial_common.files import write_json
 
 EASY_SCENES = "crossing,overtaking,standing_group,walking_group"
@@ -76,9 +76,9 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenes", type=csv_list, default=csv_list(EASY_SCENES),
                    help=f"comma list of scene names or .toml files (default: {EASY_SCENES})")
     p.add_argument("--episodes", type=positive_int, default=5, help="seeds per policy and scene (default: 5)")
-    p.add_argument("--seed", type=int, default=0, help="first seed; episode k uses seed + k (default: 0)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="first seed; episode k uses seed + k (default: 0)")
     p.add_argument("--out", default="runs/eval", help="evaluation folder (default: runs/eval)")
-    p.add_argument("--time-limit", type=float, default=None,
+    p.add_argument("--time-limit", type=positive_float, default=None,
                    help="seconds per episode, overriding each scene's own limit")
     p.add_argument("--record", action="store_true", help="also write recordings/{episode_id}.rrd for Rerun")
     p.add_argument("--workers", type=positive_int, default=1,

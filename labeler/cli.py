@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from autospatial_common.args import positive_int
+from autospatial_common.args import field_of_view, fraction, percent, positive_float, positive_int
 
 
 def _pair(text: str) -> tuple[float, float]:
@@ -22,8 +22,8 @@ def _labeler_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--every", type=positive_int, default=1,
                    help="label every k-th frame; the others still feed the tracks (default 1)")
     g.add_argument("--config", metavar="JSON", help="labeler thresholds (any fields of labeler.config.LabelerConfig)")
-    g.add_argument("--min-visible", type=float, help="least visible fraction of a marked pedestrian (default 0.3)")
-    g.add_argument("--max-marked", type=int, help="most pedestrians marked per image (default 8, the palette size)")
+    g.add_argument("--min-visible", type=fraction, help="least visible fraction of a marked pedestrian (default 0.3)")
+    g.add_argument("--max-marked", type=positive_int, help="most pedestrians marked per image (default 8, the palette size)")
     g.add_argument("--annotations", metavar="JSONL",
                    help="manual round-2 annotations keyed by record id (format: labeler/annotations.py)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -48,10 +48,17 @@ def _fail(err: Exception) -> int:
     return 1
 
 
-def _summary(out, manifest) -> None:
+def _label(args, write) -> int:
+    """Run ``write(config, annotations) -> manifest`` and print the dataset's summary; bad input
+    (a file, a field) ends the command with its message."""
+    try:
+        manifest = write(_config(args), _annotations(args))
+    except ValueError as err:
+        return _fail(err)
     c = manifest["counts"]
-    print(f"wrote {out}: {c['records']} records, {c['pedestrians']} labelled pedestrians, "
+    print(f"wrote {args.out}: {c['records']} records, {c['pedestrians']} labelled pedestrians, "
           f"{manifest['frames']['damaged']} damaged frames")
+    return 0
 
 
 def label_coda(args) -> int:
@@ -59,8 +66,7 @@ def label_coda(args) -> int:
     from labeler.pipeline import RunReport, write_dataset
     from labeler.sources import coda
 
-    try:
-        cfg, annotations = _config(args), _annotations(args)
+    def write(cfg, annotations):
         report = RunReport()
         sequences, entries = [], []
         for seq in [s.strip() for s in args.sequences.split(",") if s.strip()]:
@@ -70,15 +76,13 @@ def label_coda(args) -> int:
             entries.append(entry)
         writer = DatasetWriter(args.out, "coda", args.seed, cfg, text_only=args.text_only,
                                jpeg_quality=args.jpeg_quality)
-        manifest = write_dataset(sequences, writer, report=report, annotations=annotations,
-                                 skip_empty=args.skip_empty, load_image=coda.load_image, progress=not args.quiet,
-                                 sequences=entries, ego_motion={e["sequence"]: e["ego_motion"] for e in entries},
-                                 configuration={"coda": {"root": str(args.coda_root), "classes": args.classes,
-                                                         "every": args.every, "skip_empty": args.skip_empty}})
-    except ValueError as err:
-        return _fail(err)
-    _summary(args.out, manifest)
-    return 0
+        return write_dataset(sequences, writer, report=report, annotations=annotations,
+                             skip_empty=args.skip_empty, load_image=coda.load_image, progress=not args.quiet,
+                             sequences=entries, ego_motion={e["sequence"]: e["ego_motion"] for e in entries},
+                             configuration={"coda": {"root": str(args.coda_root), "classes": args.classes,
+                                                     "every": args.every, "skip_empty": args.skip_empty}})
+
+    return _label(args, write)
 
 
 def label_tracks(args) -> int:
@@ -86,21 +90,18 @@ def label_tracks(args) -> int:
     from labeler.pipeline import write_dataset
     from labeler.sources import eth_ucy
 
-    try:
-        cfg, annotations = _config(args), _annotations(args)
+    def write(cfg, annotations):
         robot = eth_ucy.VirtualRobot(speed=args.robot_speed, start=args.robot_start, goal=args.robot_goal,
                                      width=args.width, height=args.height, hfov_deg=args.hfov, every=args.every)
         sequences, meta = eth_ucy.load_sequences(args.file, robot, history_s=cfg.prediction_window_s)
         writer = DatasetWriter(args.out, "eth_ucy", args.seed, cfg, text_only=True)
-        manifest = write_dataset(sequences, writer, annotations=annotations, skip_empty=not args.keep_empty,
-                                 progress=not args.quiet, tracks=meta,
-                                 image_field="text-only: llava records have no 'image' key and no <image> token; "
-                                             "labels.jsonl has image null; questions give robot-frame tracks",
-                                 configuration={"eth_ucy": {**meta["robot"], "keep_empty": args.keep_empty}})
-    except ValueError as err:
-        return _fail(err)
-    _summary(args.out, manifest)
-    return 0
+        return write_dataset(sequences, writer, annotations=annotations, skip_empty=not args.keep_empty,
+                             progress=not args.quiet, tracks=meta,
+                             image_field="text-only: llava records have no 'image' key and no <image> token; "
+                                         "labels.jsonl has image null; questions give robot-frame tracks",
+                             configuration={"eth_ucy": {**meta["robot"], "keep_empty": args.keep_empty}})
+
+    return _label(args, write)
 
 
 def dataset_command(args) -> int:
@@ -146,7 +147,7 @@ def register(subparsers) -> None:
     p.add_argument("--classes", default="Pedestrian", help="comma-separated CODa classId values to label")
     p.add_argument("--text-only", action="store_true", help="no images: text-only records (see label-tracks)")
     p.add_argument("--skip-empty", action="store_true", help="leave out frames without a marked pedestrian")
-    p.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality of the training images")
+    p.add_argument("--jpeg-quality", type=percent, default=90, help="JPEG quality of the training images, 1-100")
     _labeler_options(p)
     p.set_defaults(func=label_coda)
 
@@ -158,13 +159,14 @@ def register(subparsers) -> None:
     p.add_argument("file", metavar="ETH_UCY_FILE",
                    help="a 'frame ped x y' file, or a shipped one by name: biwi_eth, biwi_hotel, crowds_zara01, "
                         "crowds_zara02, students003")
-    p.add_argument("--robot-speed", type=float, default=1.0, help="virtual robot speed, m/s")
+    p.add_argument("--robot-speed", type=positive_float, default=1.0, help="virtual robot speed, m/s")
     p.add_argument("--robot-start", type=_pair, metavar="X,Y",
                    help="start of the robot's path (world, m); default: the main axis of the pedestrian positions")
     p.add_argument("--robot-goal", type=_pair, metavar="X,Y", help="end of the robot's path (with --robot-start)")
-    p.add_argument("--width", type=int, default=640, help="virtual camera image width, px")
-    p.add_argument("--height", type=int, default=480, help="virtual camera image height, px")
-    p.add_argument("--hfov", type=float, default=90.0, help="virtual camera horizontal field of view, degrees")
+    p.add_argument("--width", type=positive_int, default=640, help="virtual camera image width, px")
+    p.add_argument("--height", type=positive_int, default=480, help="virtual camera image height, px")
+    p.add_argument("--hfov", type=field_of_view, default=90.0,
+                   help="virtual camera horizontal field of view, degrees (10-170)")
     p.add_argument("--keep-empty", action="store_true", help="keep frames where no pedestrian is in view")
     _labeler_options(p)
     p.set_defaults(func=label_tracks)

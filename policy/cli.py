@@ -84,7 +84,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--stop-after", type=positive_int, default=None,
                    help="stop after N optimizer steps, keeping a checkpoint to --resume from")
-    p.add_argument("--seed", type=int, default=0, help="seed of the model init, data order and mixing")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the model init, data order and mixing")
     p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)

@@ -5,6 +5,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from apps.demo import QUICK, run_demo
+from eval.spatial import score_predictions
 from eval.results import EvaluationError, load_metrics
 
 
@@ -19,8 +20,12 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     assert json.loads((paths["model"] / "autospatial_model.json").read_text())["trained"] is True
 
     scores = json.loads(paths["spatial scores"].read_text())
-    assert 0.0 <= scores["overall"] <= 1.0 and scores["records"] == QUICK.bench_records
+    assert scores["records"] == QUICK.bench_records
     assert len((out / "spatial" / "predictions.jsonl").read_text().splitlines()) == QUICK.bench_records
+    # the stored scores are those of the saved answers against the dataset's labels
+    again = score_predictions(paths["dataset"] / "labels.jsonl", out / "spatial" / "predictions.jsonl", split="test",
+                              skip_missing=True)
+    assert again["overall"] == scores["overall"] and again["items"] == scores["items"]
 
     data = load_metrics(out / "eval")
     assert [g["policy"] for g in data["aggregate"]] == ["vlm-model", "oracle", "straight"]

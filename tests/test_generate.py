@@ -45,8 +45,16 @@ def test_records_are_ordered_labelled_and_carry_the_oracle_action(one_worker):
 
 
 def test_episode_seeds_depend_only_on_seed_scene_and_index():
-    assert generate.episode_seed(4, "crossing", 1) == generate.episode_seed(4, "crossing", 1)
-    assert len({generate.episode_seed(4, s, i) for s in ("crossing", "corridor") for i in range(3)}) == 6
+    import subprocess
+    import sys
+
+    # another interpreter with another string-hash salt draws the same seeds (no hash(), no global state)
+    code = "from apps.generate import episode_seed; print([episode_seed(4, s, i) for s in ('crossing', 'corridor') for i in range(3)])"
+    other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                           env={**__import__("os").environ, "PYTHONHASHSEED": "123"}).stdout.strip()
+    here = [generate.episode_seed(4, s, i) for s in ("crossing", "corridor") for i in range(3)]
+    assert other == str(here)
+    assert len(set(here)) == 6 and generate.episode_seed(5, "crossing", 0) != here[0]
 
 
 def test_bad_requests_are_clear_errors(tmp_path, capsys):

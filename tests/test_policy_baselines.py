@@ -5,7 +5,9 @@ import autospatial_sim
 from policy import POLICY_SPECS, make_policy
 from policy.actions import Action
 from policy.base import Decision, Policy
-from policy.baselines import OraclePolicy
+from autospatial_sim import load_scene
+from policy.baselines import OraclePolicy, nearest_action
+from policy.controller import ActionController, RobotLimits
 from policy.groundtruth import frame_truth
 
 
@@ -75,7 +77,10 @@ def test_straight_collides_in_frontal_approach_and_oracle_avoids():
 def test_social_force_robot_moves_to_the_goal_and_reports_vocabulary_actions():
     events, outputs = run_episode("walking_group", "sfm", 0)
     assert events["goal_reached"]
-    assert all(isinstance(o.action, Action) for o in outputs)
+    # the reported action is the vocabulary action nearest to the command the forces gave
+    controller = ActionController(RobotLimits.from_robot_info(load_scene("walking_group").robot.limits.to_info()))
+    assert all(o.action == nearest_action(o.command, controller) for o in outputs)
+    assert len({o.action for o in outputs}) > 1    # it does turn and slow down, not one fixed action
 
 
 def test_oracle_prefers_swerving_over_a_head_on_collision():

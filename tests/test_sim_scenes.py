@@ -26,8 +26,8 @@ def write(tmp_path, text):
 
 
 def test_shipped_scenes_are_the_documented_set():
-    assert set(available_scenes()) >= {"crossing", "frontal_approach", "overtaking", "corridor", "doorway",
-                                       "standing_group", "walking_group", "dense_crowd"}
+    assert available_scenes() == sorted(["crossing", "frontal_approach", "overtaking", "corridor", "doorway",
+                                         "standing_group", "walking_group", "dense_crowd", "plaza"])
 
 
 def test_good_file_loads_with_defaults(tmp_path):

@@ -10,8 +10,7 @@ EYE = np.array([0.0, 0.0, 1.1])
 
 def hidden_share(positions, heights, walls=np.zeros((0, 4)), wall_heights=np.zeros(0)):
     pts = visibility.sample_points(EYE, positions, heights)
-    hidden = visibility.blocked_by_bodies(EYE, pts, positions, heights)
-    hidden |= visibility.blocked_by_walls(EYE, pts, walls, wall_heights)
+    hidden = visibility.hidden_points(EYE, pts, positions, heights, walls, wall_heights)
     return hidden.mean(axis=1)
 
 

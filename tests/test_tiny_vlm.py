@@ -55,8 +55,11 @@ def test_processor_image_tokens_match_the_model_features(tiny_dir, shape):
             pixel_values=batch["pixel_values"], image_sizes=batch["image_sizes"],
             batch_num_images=batch["batch_num_images"]).pooler_output
     assert n_tokens == features[0].shape[0] >= SMALL.num_image_tokens
-    answer = generate_batch(loaded, [messages], [image], max_new_tokens=5)
-    assert isinstance(answer[0], str)
+    # batched decoding pads on the left: a longer neighbour in the batch must not change the answer
+    alone = generate_batch(loaded, [messages], [image], max_new_tokens=6)
+    longer = [{"role": "user", "content": [{"type": "image"}, {"type": "text", "text": "Describe " * 12}]}]
+    batched = generate_batch(loaded, [messages, longer], [image, image], max_new_tokens=6)
+    assert batched[0] == alone[0] and len(alone[0]) > 0
 
 
 def test_same_seed_same_model_and_answers(tiny_dir, tmp_path):
