@@ -85,7 +85,9 @@ def build_record(lf: LabelledFrame, record_id: str, source: str, episode: str, s
         groups = round2.groups or (vqa.groups_sentence(lf.pedestrians) if any(
             p.group is not None for p in lf.pedestrians) else "Not annotated.")
         explanation = round2.explanation or vqa.automatic_explanation(lf.pedestrians, round2.final_action)
-        conversations += [{"from": "human", "value": vqa.round2_question(rng)},
+        # A manual answer was written without the goal, so its question does not state it.
+        goal = lf.goal if round2.origin != "manual" else None
+        conversations += [{"from": "human", "value": vqa.round2_question(rng, goal)},
                           {"from": "gpt", "value": vqa.round2_answer(groups, round2.final_action, explanation)}]
     image_rel = f"images/{record_id}.jpg" if image else None
     llava: dict[str, Any] = {"id": record_id}
@@ -100,6 +102,9 @@ def build_record(lf: LabelledFrame, record_id: str, source: str, episode: str, s
         "action": round2.final_action if round2 else None,
         "round2": round2.origin if round2 else None,
     }
+    # Only frames that know it (simulated ones) get this key: other sources' files stay as they were.
+    if lf.goal is not None:
+        label["goal"] = {**lf.goal, "distance_m": round(lf.goal["distance_m"], 3)}
     return Record(llava, label)
 
 

@@ -59,3 +59,38 @@ def ground_one(position: Sequence[float], velocity: Sequence[float], bbox: Seque
         "direction": DIRECTION_CODES[int(direction_index(np.array([velocity[0]]), np.array([velocity[1]]),
                                                          cfg.stationary_speed)[0])],
     }
+
+
+def ground_goal(goal_robot_xy: Sequence[float], camera, config=None) -> dict[str, str | float | None]:
+    """The robot's goal in the grounding vocabulary, by the pedestrians' rules and camera model.
+
+    ``goal_robot_xy``: the goal in the robot frame (m); ``camera``: the frame's
+    ``labeler.model.Camera``. The goal's ground point is projected with the camera and its ``u / W``
+    gives the zone by ``zone_bounds``, as a box centre gives a pedestrian's (only the horizontal
+    position counts, so a near goal below the image's bottom edge still has a zone). The distance
+    is the ground distance from the camera centre, binned by ``distance_bounds_m``. ``where``
+    (``labeler.vocab.GOAL_PLACES``): ``in_view``; ``behind`` (depth <= 0, where u is meaningless);
+    ``out_of_view_left`` / ``out_of_view_right`` (u outside [0, W]); the zone is None unless in view.
+    """
+    from labeler.config import LabelerConfig
+    from labeler.vocab import DISTANCE_CODES, ZONE_CODES
+
+    cfg = config or LabelerConfig()
+    x, y = float(goal_robot_xy[0]), float(goal_robot_xy[1])
+    uv, depth = camera.project(np.array([[x, y, 0.0]]))
+    u = float(uv[0, 0])
+    zone = None
+    if not depth[0] > 0:
+        where = "behind"
+    elif u < 0:
+        where = "out_of_view_left"
+    elif u > camera.width:
+        where = "out_of_view_right"
+    else:
+        where = "in_view"
+        zone = ZONE_CODES[int(zone_index(np.array([u / camera.width]), cfg.zone_bounds)[0])]
+    cx, cy = camera.centre_xy
+    d = float(np.hypot(x - cx, y - cy))
+    return {"where": where, "zone": zone,
+            "distance_bin": DISTANCE_CODES[int(distance_index(np.array([d]), cfg.distance_bounds_m)[0])],
+            "distance_m": d}

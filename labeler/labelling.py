@@ -49,6 +49,7 @@ class LabelledFrame:
     pedestrians: list[PedestrianLabel]   # marked ones, in colour order (nearest first)
     n_pedestrians: int                   # in the frame, visible or not
     n_in_view: int                       # with a box in the image
+    goal: dict[str, Any] | None = None   # grounding.ground_goal of the frame's goal, None without one
 
 
 @dataclass
@@ -129,6 +130,8 @@ def label_sequence(sequence: SequenceData | list[Frame], config: LabelerConfig |
     for f in frames:
         if f.camera is None and any(p.bbox is not None for p in f.pedestrians):
             raise ValueError(f"frame {f.frame_id}: pedestrian boxes need the frame's camera (image width)")
+        if f.camera is None and f.goal is not None:
+            raise ValueError(f"frame {f.frame_id}: the goal's zone needs the frame's camera")
     rows = _flatten(frames)
     poses = np.array([f.robot_pose for f in frames], float).reshape(-1, 3)
     times = np.array([f.time for f in frames], float)
@@ -217,5 +220,15 @@ def _assemble(frames, rows, cfg, rel, v_rel, dist, zone, dist_bin, direction, pr
                 interaction=vocab.INTERACTION_CODES[int_l[r]], group=rows.group[r],
                 bbox=tuple(bbox_l[r]), position=tuple(rel_l[r]), velocity=tuple(v_l[r]),
                 history=history.of(r) if history is not None else ()))
-        out.append(LabelledFrame(frame, labels, hi - lo, len(candidates)))
+        out.append(LabelledFrame(frame, labels, hi - lo, len(candidates), _goal_of(frame, cfg)))
     return out
+
+
+def _goal_of(frame: Frame, cfg: LabelerConfig) -> dict[str, Any] | None:
+    """The frame's world goal, moved into its robot frame and grounded like a pedestrian."""
+    if frame.goal is None:
+        return None
+    x, y, yaw = frame.robot_pose
+    offset = np.array([[frame.goal[0] - x, frame.goal[1] - y]], float)
+    goal_robot = _into_robot(offset, np.cos(yaw), np.sin(yaw))[0]
+    return grounding.ground_goal(goal_robot, frame.camera, cfg)

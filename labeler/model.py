@@ -126,6 +126,7 @@ class Frame:
     label: bool = True                                # False: used only as track history
     project_boxes: bool = False                       # True: boxes from projecting with `camera`
     action: str | None = None                         # scene action known for this frame (automatic round 2)
+    goal: tuple[float, float] | None = None           # the robot's goal, world x, y (m); None: unknown
 
 
 @dataclass
@@ -168,5 +169,6 @@ def frames_from_info(infos: Sequence[Mapping[str, Any]]) -> list[Frame]:
             pedestrians=peds,
             camera=camera,
             frame_id=int(info["step"]),
+            goal=(float(robot["goal"][0]), float(robot["goal"][1])) if robot.get("goal") is not None else None,
         ))
     return frames

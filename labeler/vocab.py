@@ -46,6 +46,13 @@ INTERACTIONS: tuple[tuple[str, str], ...] = (
     ("pass_by", "pass-by"),
     ("no_risk", "no risk"),
 )
+# Where the robot's goal is when it has no zone: behind the camera, or beside the image.
+GOAL_PLACES: tuple[tuple[str, str], ...] = (
+    ("in_view", "in view"),
+    ("behind", "behind the robot"),
+    ("out_of_view_left", "out of view on the left"),
+    ("out_of_view_right", "out of view on the right"),
+)
 
 ZONE_CODES = tuple(c for c, _ in ZONES)
 DISTANCE_CODES = tuple(c for c, _ in DISTANCE_BINS)

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import random
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from labeler import vocab
 from labeler.labelling import PedestrianLabel
@@ -53,6 +54,8 @@ ADVICE = {
     "pass_by": "It will pass beside the robot, so the robot can keep its course with some space.",
 }
 RISK_ORDER = ("trajectory_conflict", "crossing_west_to_east", "crossing_east_to_west", "pass_by")
+
+_GOAL_PLACE_PHRASES = dict(vocab.GOAL_PLACES)
 
 _REFERENT = re.compile(r"the pedestrian in the ([a-z]+) box", re.IGNORECASE)
 
@@ -177,8 +180,21 @@ def groups_sentence(labels: Sequence[PedestrianLabel]) -> str:
     return text
 
 
-def round2_question(rng: random.Random) -> str:
-    return rng.choice(ROUND2_QUESTIONS)
+def goal_sentence(goal: Mapping[str, Any]) -> str:
+    """The goal of ``grounding.ground_goal`` in words, e.g. "The robot's goal is slightly to the
+    left at a far distance." (or "behind the robot", "out of view on the left" without a zone)."""
+    where = (vocab.phrase("zone", goal["zone"]) if goal["where"] == "in_view"
+             else _GOAL_PLACE_PHRASES[goal["where"]])
+    return f"The robot's goal is {where} at a {vocab.phrase('distance_bin', goal['distance_bin'])} distance."
+
+
+def round2_question(rng: random.Random | None = None, goal: Mapping[str, Any] | None = None,
+                    template: int = 0) -> str:
+    """The round-2 question: a template drawn by ``rng`` (dataset records) or, without one, number
+    ``template`` (the VLM policy); a ``goal`` (``grounding.ground_goal``) is stated after it, since
+    the final action depends on where the robot is going."""
+    text = rng.choice(ROUND2_QUESTIONS) if rng is not None else ROUND2_QUESTIONS[template % len(ROUND2_QUESTIONS)]
+    return f"{text} {goal_sentence(goal)}" if goal is not None else text
 
 
 def round2_answer(groups: str, final_action: str, explanation: str) -> str:

@@ -118,6 +118,21 @@ def test_label_coda_removes_ego_motion_and_reports_damaged_frames(tmp_path, caps
     assert np.abs(image[(y0 + y1) // 2, (x0 + x1) // 2] - 90).max() < 12   # inside the box: untouched
 
 
+def test_manual_round2_on_coda_asks_without_a_goal(tmp_path):
+    from labeler import vqa
+
+    root = write_fixture(tmp_path / "coda")
+    manual = tmp_path / "manual.jsonl"
+    manual.write_text(json.dumps({"id": "coda-0-f0003", "final_action": "stop", "explanation": "Someone is near."}))
+    out = tmp_path / "ds"
+    assert run(["label-coda", str(root), "--sequences", "0", "--out", str(out), "--quiet",
+                "--annotations", str(manual)]) == 0
+    records = json.loads((out / "llava.json").read_text())
+    (annotated,) = [r for r in records if len(r["conversations"]) == 4]
+    assert annotated["id"] == "coda-0-f0003" and annotated["conversations"][2]["value"] in vqa.ROUND2_QUESTIONS
+    assert not any("goal" in e for e in read_labels(out))
+
+
 def test_without_poses_velocities_stay_relative_and_manifest_says_so(tmp_path):
     root = write_fixture(tmp_path / "coda", poses=False)
     out = tmp_path / "ds"

@@ -64,3 +64,13 @@ def test_bad_requests_are_clear_errors(tmp_path, capsys):
                                   "--backend", "ray", "--quiet"])
         assert generate.main(args) == 1
         assert "needs the 'ray' package" in capsys.readouterr().err
+
+
+def test_round2_states_the_goal(one_worker):
+    records, _ = load_dataset(one_worker)
+    for r in records:
+        question = r.llava["conversations"][2]["value"]
+        assert question.split(" The robot's goal")[0] in vqa.ROUND2_QUESTIONS
+        assert question.endswith(" " + vqa.goal_sentence(r.label["goal"]))
+    # the crossing episodes start with the goal straight ahead
+    assert records[0].label["goal"]["zone"] == "front"

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from labeler import grounding, vocab
+from labeler import grounding, vocab, vqa
 from labeler.config import LabelerConfig
 from labeler.labelling import label_sequence
 from labeler.model import Camera, Frame, Pedestrian
@@ -102,3 +102,54 @@ def test_config_rejects_bad_values_and_round_trips():
 def test_ground_one_matches_vectorised_rules():
     got = grounding.ground_one((2.9, 0.0), (0.0, -1.0), (118, 0, 138, 10), 640)
     assert got == {"zone": "slightly_left", "distance_bin": "very_close", "direction": "E"}
+
+
+GOAL_CAM = Camera.pinhole(width=320, height=240, hfov_deg=80, mount_height_m=1.1, forward_m=0.5)
+
+
+def test_goal_ahead_beside_and_behind():
+    ahead = grounding.ground_goal((9.2, 0.0), GOAL_CAM, CFG)
+    # 8.7 m from the camera centre (moderate), not 9.2 m from the robot's origin (far)
+    assert ahead == {"where": "in_view", "zone": "front", "distance_bin": "moderate", "distance_m": pytest.approx(8.7)}
+    assert vqa.goal_sentence(ahead) == "The robot's goal is directly in front at a moderate distance."
+    # 68 degrees off axis, beyond the 40-degree half field of view
+    assert grounding.ground_goal((2.0, 5.0), GOAL_CAM, CFG)["where"] == "out_of_view_left"
+    assert grounding.ground_goal((2.0, -5.0), GOAL_CAM, CFG)["where"] == "out_of_view_right"
+    behind = grounding.ground_goal((-3.0, 0.5), GOAL_CAM, CFG)
+    assert behind["where"] == "behind" and behind["zone"] is None and behind["distance_bin"] == "close"
+    assert vqa.goal_sentence(behind) == "The robot's goal is behind the robot at a close distance."
+    # within the field of view but off the axis: the side of the image it projects to
+    assert grounding.ground_goal((5.0, 1.5), GOAL_CAM, CFG)["zone"] == "slightly_left"
+    assert grounding.ground_goal((5.0, -3.5), GOAL_CAM, CFG)["zone"] == "right"
+
+
+def test_goal_zone_is_the_zone_of_a_pedestrian_at_the_same_place():
+    """Same rule and camera: a pedestrian standing on the goal gets the goal's zone, at every
+    bearing across the image (not an angle table of its own)."""
+    checked = set()
+    for deg in np.arange(-39.0, 39.5, 1.0):
+        xy = (0.5 + 7.0 * math.cos(math.radians(deg)), 7.0 * math.sin(math.radians(deg)))  # from the camera
+        goal = grounding.ground_goal(xy, GOAL_CAM, CFG)
+        u = GOAL_CAM.project(np.array([[xy[0], xy[1], 0.0]]))[0][0, 0] / GOAL_CAM.width
+        if min(abs(u - b) for b in CFG.zone_bounds) < 0.01:
+            continue  # a box is a little wider on its far side: its centre may sit across a band edge
+        frame = Frame(0.0, (0.0, 0.0, 0.0), [Pedestrian(1, xy, (0.0, 0.0))], (0.0, 0.0), GOAL_CAM,
+                      project_boxes=True)
+        (lf,) = label_sequence([frame])
+        assert goal["where"] == "in_view" and lf.pedestrians[0].zone == goal["zone"], deg
+        assert lf.pedestrians[0].distance_bin == goal["distance_bin"]
+        checked.add(goal["zone"])
+    assert checked == set(vocab.ZONE_CODES)
+
+
+def test_frame_goal_is_rotated_into_the_robot_frame():
+    """The world goal of a frame is grounded in the robot frame of the frame's pose."""
+    pose = (1.0, 2.0, math.pi / 2)  # facing world +y
+    ahead = Frame(0.0, pose, [], (0.0, 0.0), GOAL_CAM, goal=(1.0, 11.2))    # robot frame (9.2, 0)
+    left = Frame(0.1, pose, [], (0.0, 0.0), GOAL_CAM, frame_id=1, goal=(-4.0, 4.0))  # robot frame (2, 5)
+    none = Frame(0.2, pose, [], (0.0, 0.0), GOAL_CAM, frame_id=2)
+    a, b, c = label_sequence([ahead, left, none])
+    assert (a.goal["where"], a.goal["zone"], a.goal["distance_bin"]) == ("in_view", "front", "moderate")
+    assert b.goal["where"] == "out_of_view_left" and c.goal is None
+    with pytest.raises(ValueError, match="goal's zone needs the frame's camera"):
+        label_sequence([Frame(0.0, pose, [], (0.0, 0.0), None, goal=(1.0, 11.2))])

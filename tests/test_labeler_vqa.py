@@ -2,6 +2,7 @@
 template variety, round 2 (automatic and manual), the dataset folder layout."""
 import json
 import math
+import random
 
 import numpy as np
 import pytest
@@ -17,9 +18,9 @@ CAMERA = Camera.pinhole(width=160, height=120, hfov_deg=100)
 ACTIONS = ("move straight at normal speed", "move slightly left at slow speed", "stop")
 
 
-def crowd_sequences(n_seq=3, steps=30, seed=0):
+def crowd_sequences(n_seq=3, steps=30, seed=0, goal=None):
     """Sequences of a robot driving among walkers and standers with groups; every 3rd frame
-    labelled, with an image and an action."""
+    labelled, with an image and an action; ``goal``: the robot's world goal in every frame."""
     rng = np.random.default_rng(seed)
     sequences = []
     for s in range(n_seq):
@@ -42,7 +43,7 @@ def crowd_sequences(n_seq=3, steps=30, seed=0):
             image = np.full((120, 160, 3), 60 + 10 * s, np.uint8)
             frames.append(Frame(t, (0.5 * t, 0.0, 0.0), peds, (0.5, 0.0), CAMERA, frame_id=i, image=image,
                                 label=i % 3 == 0, project_boxes=True,
-                                action=ACTIONS[(i // 3) % len(ACTIONS)]))
+                                action=ACTIONS[(i // 3) % len(ACTIONS)], goal=goal))
         sequences.append(SequenceData(f"sim-s{seed}-e{s}", "simulator", frames))
     return sequences
 
@@ -179,3 +180,39 @@ def test_output_folder_with_foreign_files_is_refused(tmp_path):
     (tmp_path / "mine.txt").write_text("keep me")
     with pytest.raises(ValueError, match="not a dataset"):
         DatasetWriter(tmp_path, "simulator", 0, LabelerConfig())
+
+
+def test_goal_sentence_and_round2_question():
+    far_left = {"where": "in_view", "zone": "slightly_left", "distance_bin": "far", "distance_m": 10.0}
+    assert vqa.goal_sentence(far_left) == "The robot's goal is slightly to the left at a far distance."
+    assert vqa.goal_sentence({"where": "behind", "zone": None, "distance_bin": "close", "distance_m": 4.0}) == (
+        "The robot's goal is behind the robot at a close distance.")
+    beside = {"where": "out_of_view_left", "zone": None, "distance_bin": "very_close", "distance_m": 1.0}
+    assert vqa.goal_sentence(beside) == "The robot's goal is out of view on the left at a very close distance."
+    assert vqa.round2_question(template=1, goal=far_left) == vqa.ROUND2_QUESTIONS[1] + " " + vqa.goal_sentence(far_left)
+    # without a goal the question and the draw from the record's RNG are what they always were
+    a, b = random.Random(3), random.Random(3)
+    assert [vqa.round2_question(a) for _ in range(9)] == [b.choice(vqa.ROUND2_QUESTIONS) for _ in range(9)]
+
+
+def test_round2_states_the_goal_only_where_the_frame_has_one(tmp_path):
+    path = tmp_path / "manual.jsonl"
+    path.write_text(json.dumps({"id": "sim-s0-e0-f0009", "final_action": "stop", "explanation": "Wait."}) + "\n")
+    with_goal = crowd_sequences(n_seq=1, goal=(3.0, 2.5))
+    without = crowd_sequences(n_seq=2)[1:]
+    build(tmp_path / "ds", sequences=with_goal + without, annotations=load_annotations(path))
+    records, _ = load_dataset(tmp_path / "ds")
+    assert len(records) == 20
+    for r in records:
+        question = r.llava["conversations"][2]["value"]
+        if r.label["episode"] == "sim-s0-e1" or r.label["round2"] == "manual":
+            assert question in vqa.ROUND2_QUESTIONS  # unchanged: no goal known, or a manual answer
+            assert ("goal" in r.label) == (r.label["episode"] == "sim-s0-e0")
+        else:
+            goal = r.label["goal"]
+            assert question.endswith(" " + vqa.goal_sentence(goal)) and question.split(" The robot's goal")[0] in (
+                vqa.ROUND2_QUESTIONS)
+    # the robot drives along world +x past (3, 2.5): the goal swings from the left out of view
+    places = [(r.label["goal"]["where"], r.label["goal"]["zone"]) for r in records if "goal" in r.label]
+    assert places[0] == ("in_view", "left") and places[-1] == ("out_of_view_left", None)
+
