@@ -73,6 +73,7 @@ def run_episode(task: EpisodeTask) -> tuple[list, dict[str, Any]]:
             if frame.label:
                 frame.image = observation["image"].copy()
                 frame.action = output.action.phrase()
+                frame.reason = output.reason  # why the policy chose it: the round-2 explanation
             frames.append(frame)
             if task.max_steps is not None and info["step"] >= task.max_steps:
                 outcome = "max_steps"

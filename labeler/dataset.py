@@ -59,9 +59,18 @@ def record_rng(seed: int, record_id: str) -> random.Random:
 
 
 def automatic_round2(lf: LabelledFrame, action: str) -> Round2:
-    """Round 2 from ground truth: the groups of the marked pedestrians and the given action."""
-    return Round2(vqa.groups_sentence(lf.pedestrians), action, vqa.automatic_explanation(lf.pedestrians, action),
-                  "automatic")
+    """Round 2 from ground truth: the groups of the marked pedestrians, the given action, and an
+    explanation from the planner's reason where the frame has one (else the riskiest pedestrian)."""
+    reason = lf.frame.reason
+    explanation = (vqa.reason_explanation(reason, lf.pedestrians, action, lf.in_view_ids) if reason is not None
+                   else vqa.automatic_explanation(lf.pedestrians, action))
+    return Round2(vqa.groups_sentence(lf.pedestrians), action, explanation, "automatic")
+
+
+def _reason_entry(reason: dict[str, Any], lf: LabelledFrame) -> dict[str, Any]:
+    colour = next((p.color for p in lf.pedestrians if reason.get("kind") == "pedestrian"
+                   and p.track_id == reason.get("id")), None)
+    return {"kind": reason.get("kind"), "id": reason.get("id"), "relation": reason.get("relation"), "color": colour}
 
 
 def _thin(points: tuple, keep: int = 4) -> tuple:
@@ -102,9 +111,11 @@ def build_record(lf: LabelledFrame, record_id: str, source: str, episode: str, s
         "action": round2.final_action if round2 else None,
         "round2": round2.origin if round2 else None,
     }
-    # Only frames that know it (simulated ones) get this key: other sources' files stay as they were.
+    # Only frames that know them (simulated ones) get these keys: other sources' files stay as they were.
     if lf.goal is not None:
         label["goal"] = {**lf.goal, "distance_m": round(lf.goal["distance_m"], 3)}
+    if lf.frame.reason is not None and round2 is not None and round2.origin == "automatic":
+        label["reason"] = _reason_entry(lf.frame.reason, lf)  # it explains the automatic action only
     return Record(llava, label)
 
 

@@ -50,6 +50,7 @@ class LabelledFrame:
     n_pedestrians: int                   # in the frame, visible or not
     n_in_view: int                       # with a box in the image
     goal: dict[str, Any] | None = None   # grounding.ground_goal of the frame's goal, None without one
+    in_view_ids: frozenset[int] = frozenset()  # track ids with a box in the image (marked or not)
 
 
 @dataclass
@@ -220,7 +221,8 @@ def _assemble(frames, rows, cfg, rel, v_rel, dist, zone, dist_bin, direction, pr
                 interaction=vocab.INTERACTION_CODES[int_l[r]], group=rows.group[r],
                 bbox=tuple(bbox_l[r]), position=tuple(rel_l[r]), velocity=tuple(v_l[r]),
                 history=history.of(r) if history is not None else ()))
-        out.append(LabelledFrame(frame, labels, hi - lo, len(candidates), _goal_of(frame, cfg)))
+        out.append(LabelledFrame(frame, labels, hi - lo, len(candidates), _goal_of(frame, cfg),
+                                 frozenset(c["id"] for c in candidates)))
     return out
 
 

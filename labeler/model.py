@@ -127,6 +127,9 @@ class Frame:
     project_boxes: bool = False                       # True: boxes from projecting with `camera`
     action: str | None = None                         # scene action known for this frame (automatic round 2)
     goal: tuple[float, float] | None = None           # the robot's goal, world x, y (m); None: unknown
+    # Why `action` was chosen (the planner's reason): {"kind": "pedestrian" | "wall" | "clear",
+    # "id": track id or None, "relation": a labeler.vocab.RELATIONS code or None}; None: unknown.
+    reason: dict[str, Any] | None = None
 
 
 @dataclass

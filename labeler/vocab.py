@@ -53,6 +53,17 @@ GOAL_PLACES: tuple[tuple[str, str], ...] = (
     ("out_of_view_left", "out of view on the left"),
     ("out_of_view_right", "out of view on the right"),
 )
+# Why the planner chose its action (the oracle's ``reason["relation"]``), as the verb phrase of the
+# explanation. Sides are the robot's: "pass_left" = the robot passes the obstacle on the robot's
+# left, keeping the obstacle on its right.
+RELATIONS: tuple[tuple[str, str], ...] = (
+    ("yield", "yields to it"),
+    ("pass_behind", "passes behind it"),
+    ("pass_left", "passes it on the left"),
+    ("pass_right", "passes it on the right"),
+    ("keep_distance", "keeps its distance"),
+    ("slow_down", "slows down near it"),
+)
 
 ZONE_CODES = tuple(c for c, _ in ZONES)
 DISTANCE_CODES = tuple(c for c, _ in DISTANCE_BINS)

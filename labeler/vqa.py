@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import random
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from typing import Any
 
 from labeler import vocab
@@ -55,6 +55,7 @@ ADVICE = {
 }
 RISK_ORDER = ("trajectory_conflict", "crossing_west_to_east", "crossing_east_to_west", "pass_by")
 
+_RELATION_PHRASES = dict(vocab.RELATIONS)
 _GOAL_PLACE_PHRASES = dict(vocab.GOAL_PLACES)
 
 _REFERENT = re.compile(r"the pedestrian in the ([a-z]+) box", re.IGNORECASE)
@@ -134,9 +135,13 @@ def round1_answer(labels: Sequence[PedestrianLabel], rng: random.Random) -> str:
             f"Reasoning: {reasoning(labels)}")
 
 
+def _place(p: PedestrianLabel) -> str:
+    zone, distance = vocab.phrase("zone", p.zone), vocab.phrase("distance_bin", p.distance_bin)
+    return f"{referent(p.color)} is {zone} at a {distance} distance"
+
+
 def _describe(p: PedestrianLabel) -> str:
-    return (f"{referent(p.color)} is {vocab.phrase('zone', p.zone)} at a "
-            f"{vocab.phrase('distance_bin', p.distance_bin)} distance ({vocab.phrase('interaction', p.interaction)})")
+    return f"{_place(p)} ({vocab.phrase('interaction', p.interaction)})"
 
 
 def reasoning(labels: Sequence[PedestrianLabel]) -> str:
@@ -202,10 +207,41 @@ def round2_answer(groups: str, final_action: str, explanation: str) -> str:
 
 
 def automatic_explanation(labels: Sequence[PedestrianLabel], action: str) -> str:
+    """The explanation when the planner's reason is unknown: the labeler's riskiest pedestrian."""
     risky = _risky(labels)
     if risky:
         return f"{_cap(_describe(risky[0]))}, so the robot chooses to {action}."
     return f"No marked pedestrian is at risk of collision, so the robot chooses to {action}."
+
+
+def reason_explanation(reason: Mapping[str, Any], labels: Sequence[PedestrianLabel], action: str,
+                       in_view_ids: Collection[int] = ()) -> str:
+    """The explanation from the planner's own reason (``Frame.reason``): the obstacle it avoided and
+    how. A marked pedestrian is named by its box (with its zone and distance); one that is not marked
+    is named only generally, in view (``in_view_ids``) or not, never by another's colour."""
+    kind = reason.get("kind")
+    if kind == "clear":
+        return f"The way to the goal is clear, so the robot chooses to {action}."
+    relation = reason.get("relation")
+    if kind not in ("pedestrian", "wall") or relation not in _RELATION_PHRASES:
+        raise ValueError(f"unknown planner reason {dict(reason)!r}")
+    how = _RELATION_PHRASES[relation]
+    if kind == "wall":
+        if relation == "pass_behind":
+            raise ValueError("a wall cannot be passed behind")
+        subject = "A wall is close to the robot's path"
+        how = "holds back" if relation == "yield" else how  # one does not yield to a wall
+    else:
+        label = next((p for p in labels if p.track_id == reason.get("id")), None)
+        if label is not None:
+            # Where it is, as in round 1; not the labeler's interaction class, which the planner's
+            # finer rollout may overrule ("no risk" beside "yields to it" would read as a contradiction).
+            subject = _cap(_place(label))
+        elif reason.get("id") in in_view_ids:
+            subject = "A pedestrian that is not marked is close to the robot's path"
+        else:
+            subject = "A pedestrian out of view is close to the robot's path"
+    return f"{subject}, so the robot {how} and chooses to {action}."
 
 
 def _longest_first(table: Sequence[tuple[str, str]]) -> list[tuple[str, str]]:

@@ -32,6 +32,7 @@ class PolicyOutput:
     decision_time_s: float
     prompt: str | None = None
     image: np.ndarray | None = None  # the image the policy looked at (colour-boxed for the VLM)
+    reason: dict[str, Any] | None = None  # why the action was chosen (the oracle: Decision.reason)
 
 
 @dataclass
@@ -45,6 +46,9 @@ class Decision:
     prompt: str | None = None
     image: np.ndarray | None = None
     command: np.ndarray | None = None
+    # Why: {"kind": "pedestrian" | "wall" | "clear", "id": track id or None, "relation": a code of
+    # labeler.vocab.RELATIONS or None}; the dataset builds its explanation from it. None: not known.
+    reason: dict[str, Any] | None = None
 
 
 class Policy(ABC):
@@ -98,6 +102,7 @@ class Policy(ABC):
             decision_time_s=elapsed,
             prompt=held.prompt,
             image=held.image,
+            reason=None if held.reason is None else dict(held.reason),
         )
 
     def _command(self, decision: Decision, observation: Mapping[str, Any], info: Mapping[str, Any]) -> np.ndarray:
@@ -108,9 +113,11 @@ class Policy(ABC):
         return self.controller.command(decision.action, current=current, dt=info.get("dt"))
 
 
-def baseline_decision(action: Action, command: np.ndarray | None = None) -> Decision:
+def baseline_decision(action: Action, command: np.ndarray | None = None,
+                      reason: dict[str, Any] | None = None) -> Decision:
     """A baseline's decision: its text is the action phrase, its final action part too."""
-    return Decision(action=action, text=action.phrase(), parts={"final_action": action.phrase()}, command=command)
+    return Decision(action=action, text=action.phrase(), parts={"final_action": action.phrase()}, command=command,
+                    reason=reason)
 
 
 __all__ = ["ANSWER_PARTS", "STOP", "Decision", "Policy", "PolicyOutput", "baseline_decision"]

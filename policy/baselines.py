@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from policy.actions import ALL_ACTIONS, Action
+from policy.actions import ALL_ACTIONS, HEADINGS, Action
 from policy.base import Decision, Policy, baseline_decision
 from policy.controller import ActionController
 from policy.groundtruth import FrameTruth, frame_truth, point_segment_distance
@@ -56,6 +56,9 @@ class PlannerConfig:
     w_heading: float = 0.3  # end heading away from the goal (per rad)
     w_switch: float = 0.05  # hysteresis against chattering between near-equal actions
     discount: float = 0.9  # per second: near-term risk counts more
+    # Only the reason, never the choice: a pedestrian moving sideways at least this fast (m/s),
+    # towards the side opposite to the robot's swerve, is passed behind.
+    crossing_speed: float = 0.3
 
 
 class OraclePolicy(Policy):
@@ -63,6 +66,19 @@ class OraclePolicy(Policy):
 
     Picks the action of least cost = collision + proximity (surface distances) - progress to the
     goal + small heading and switching terms. Reads the ground truth in ``info``.
+
+    Each decision also says why (``Decision.reason``), from the planner's own costs. The
+    goal-seeking action is ``goal_heading`` at normal speed. The constraining obstacle is the
+    pedestrian or wall with the largest share of the collision + proximity cost of the
+    goal-seeking rollout; if that rollout has none, the one of the chosen rollout (the robot
+    keeps its distance from it); if neither has any, the way is clear. The relation compares the
+    chosen action with the goal-seeking one, in this order: a stop is ``yield``; a heading left
+    (right) of the goal-seeking one is ``pass_left`` (``pass_right``), the robot going round the
+    obstacle on the robot's left (right), so the obstacle stays on its right (left), or
+    ``pass_behind`` for a pedestrian moving sideways the other way (the robot heads to where it
+    came from); the same heading at slow speed is ``slow_down``; otherwise ``keep_distance``. A
+    side that would contradict the chosen heading (a swerve right of "left" that is still
+    "slightly_left") is not named: ``keep_distance``.
     """
 
     name = "oracle"
@@ -79,31 +95,60 @@ class OraclePolicy(Policy):
     def decide(self, observation: Mapping[str, Any], info: Mapping[str, Any]) -> Decision:
         truth = frame_truth(observation, info)
         tolerance = float(info.get("robot", {}).get("goal_tolerance", 0.5))
-        costs = self.action_costs(truth, tolerance)
+        costs, obstacle_risk = self._costs(truth, tolerance)
         if self._last is not None:
             costs = costs + self.planner.w_switch * np.array([a != self._last for a in ALL_ACTIONS], dtype=float)
         action = ALL_ACTIONS[int(np.argmin(costs))]
         self._last = action
-        return baseline_decision(action)
+        return baseline_decision(action, reason=self._reason(truth, obstacle_risk, action))
 
     def action_costs(self, truth: FrameTruth, goal_tolerance: float = 0.5) -> np.ndarray:
         """Cost of each action of ``ALL_ACTIONS`` (same order)."""
+        return self._costs(truth, goal_tolerance)[0]
+
+    def _costs(self, truth: FrameTruth, goal_tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+        """Costs (A,), and each obstacle's collision + proximity cost (A, N + M): the pedestrians
+        of ``truth`` in order, then its walls."""
         p = self.planner
         path, yaw_end = self._rollouts(truth, goal_tolerance)  # (A, T, 2), (A,)
-        steps = path.shape[1]
-        times = p.step_s * np.arange(1, steps + 1)
-        clearance = self._clearance(truth, path, times)  # (A, T)
-        weights = p.discount ** times
-        collided = clearance < 0
-        first = np.where(collided.any(1), collided.argmax(1), steps)
-        collision = p.w_collision * collided.any(1) * (1.0 + (steps - first) / steps)
-        proximity = p.w_proximity * (weights * np.maximum(0.0, p.comfort_m - clearance) ** 2).sum(1) * p.step_s
+        times = p.step_s * np.arange(1, path.shape[1] + 1)
+        per_obstacle = self._clearances(truth, path, times)  # (A, T, K)
+        clearance = per_obstacle.min(-1) if per_obstacle.shape[-1] else np.full(path.shape[:2], np.inf)
         progress = np.linalg.norm(truth.goal) - np.linalg.norm(path[:, -1] - truth.goal, axis=1)
         to_goal = truth.goal[None, :] - path[:, -1]
         bearing = np.arctan2(to_goal[:, 1], to_goal[:, 0]) - yaw_end
         reached = np.linalg.norm(to_goal, axis=1) <= goal_tolerance
         heading = np.where(reached, 0.0, np.abs(np.arctan2(np.sin(bearing), np.cos(bearing))))
-        return collision + proximity - p.w_progress * progress + p.w_heading * heading
+        costs = self._risk(clearance, times) - p.w_progress * progress + p.w_heading * heading
+        return costs, self._risk(np.moveaxis(per_obstacle, -1, 1), times)
+
+    def _risk(self, clearance: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """Collision + proximity cost of surface clearances (..., T) along rollouts."""
+        p = self.planner
+        steps = clearance.shape[-1]
+        weights = p.discount ** times
+        collided = clearance < 0
+        first = np.where(collided.any(-1), collided.argmax(-1), steps)
+        collision = p.w_collision * collided.any(-1) * (1.0 + (steps - first) / steps)
+        proximity = p.w_proximity * (weights * np.maximum(0.0, p.comfort_m - clearance) ** 2).sum(-1) * p.step_s
+        return collision + proximity
+
+    def _reason(self, truth: FrameTruth, obstacle_risk: np.ndarray, chosen: Action) -> dict[str, Any]:
+        """Why ``chosen`` was picked (the rule of the class docstring)."""
+        seek = Action(goal_heading(truth.goal), "normal")
+        n_peds = len(truth.ped_positions)
+        for rollout in (seek, chosen):
+            risk = obstacle_risk[ALL_ACTIONS.index(rollout)]
+            if not (risk.size and risk.max() > 0):
+                continue
+            k = int(np.argmax(risk))
+            lateral = float(truth.ped_velocities[k, 1]) if k < n_peds else None
+            relation = (reason_relation(chosen, seek, lateral, self.planner.crossing_speed) if rollout is seek
+                        else "keep_distance")
+            if k < n_peds:
+                return {"kind": "pedestrian", "id": truth.ped_ids[k] if truth.ped_ids else None, "relation": relation}
+            return {"kind": "wall", "id": None, "relation": relation}
+        return {"kind": "clear", "id": None, "relation": None}
 
     def _rollouts(self, truth: FrameTruth, goal_tolerance: float) -> tuple[np.ndarray, np.ndarray]:
         p, lim = self.planner, self.limits
@@ -132,19 +177,34 @@ class OraclePolicy(Policy):
             path[:, k, 0], path[:, k, 1] = x, y
         return path, yaw
 
-    def _clearance(self, truth: FrameTruth, path: np.ndarray, times: np.ndarray) -> np.ndarray:
+    def _clearances(self, truth: FrameTruth, path: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """Surface clearance (A, T, N + M) of every rollout step to each pedestrian, then each wall."""
         n, steps = path.shape[:2]
-        clearance = np.full((n, steps), np.inf)
+        parts = [np.empty((n, steps, 0))]
         if len(truth.ped_positions):
             # (T, N, 2): constant velocities
             peds = truth.ped_positions[None, :, :] + times[:, None, None] * truth.ped_velocities[None, :, :]
-            gaps = np.linalg.norm(path[:, :, None, :] - peds[None], axis=-1) - truth.robot_radius - truth.ped_radii
-            clearance = np.minimum(clearance, gaps.min(-1))
+            parts.append(np.linalg.norm(path[:, :, None, :] - peds[None], axis=-1) - truth.robot_radius
+                         - truth.ped_radii)
         if len(truth.walls):
             flat = path.reshape(-1, 2)
-            walls = point_segment_distance(flat, truth.walls).min(-1).reshape(n, steps) - truth.robot_radius
-            clearance = np.minimum(clearance, walls)
-        return clearance
+            parts.append(point_segment_distance(flat, truth.walls).reshape(n, steps, -1) - truth.robot_radius)
+        return np.concatenate(parts, axis=-1)
+
+
+def reason_relation(chosen: Action, seek: Action, lateral_speed: float | None, crossing_speed: float) -> str:
+    """How ``chosen`` deals with the obstacle that makes ``seek`` (the goal-seeking action) costly
+    (``OraclePolicy``'s rule); ``lateral_speed``: the pedestrian's robot-frame y speed (+ = moving
+    left), None for a wall."""
+    if chosen.speed == "stop":
+        return "yield"
+    turn = HEADINGS.index(seek.heading) - HEADINGS.index(chosen.heading)  # > 0: chosen is left of seek
+    if turn:
+        if lateral_speed is not None and abs(lateral_speed) >= crossing_speed and lateral_speed * turn < 0:
+            return "pass_behind"
+        side, other = ("left", "right") if turn > 0 else ("right", "left")
+        return "keep_distance" if chosen.heading.endswith(other) else f"pass_{side}"
+    return "slow_down" if chosen.speed == "slow" else "keep_distance"
 
 
 def _ramp(current: np.ndarray, target: np.ndarray, rate: float | None, dt: float) -> np.ndarray:

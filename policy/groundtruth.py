@@ -20,6 +20,7 @@ class FrameTruth:
     ped_velocities: np.ndarray  # (N, 2) ground velocities, robot-frame axes
     ped_radii: np.ndarray  # (N,)
     walls: np.ndarray  # (M, 4) segments [x0, y0, x1, y1]
+    ped_ids: tuple[int | None, ...] = ()  # info's pedestrian ids, same order (None where it has none)
 
 
 def _require(mapping: Mapping[str, Any], key: str, where: str) -> Any:
@@ -55,7 +56,8 @@ def frame_truth(observation: Mapping[str, Any], info: Mapping[str, Any]) -> Fram
     walls_world = np.asarray(info.get("walls", []), dtype=float).reshape(-1, 4)
     walls = np.concatenate([world_to_robot(walls_world[:, :2], *pose), world_to_robot(walls_world[:, 2:], *pose)],
                            axis=1)
-    return FrameTruth(goal, velocity, float(robot.get("radius", 0.3)), positions, velocities, radii, walls)
+    ids = tuple(None if p.get("id") is None else int(p["id"]) for p in peds)
+    return FrameTruth(goal, velocity, float(robot.get("radius", 0.3)), positions, velocities, radii, walls, ids)
 
 
 def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:

@@ -130,7 +130,7 @@ def test_manual_round2_on_coda_asks_without_a_goal(tmp_path):
     records = json.loads((out / "llava.json").read_text())
     (annotated,) = [r for r in records if len(r["conversations"]) == 4]
     assert annotated["id"] == "coda-0-f0003" and annotated["conversations"][2]["value"] in vqa.ROUND2_QUESTIONS
-    assert not any("goal" in e for e in read_labels(out))
+    assert not any("goal" in e or "reason" in e for e in read_labels(out))
 
 
 def test_without_poses_velocities_stay_relative_and_manifest_says_so(tmp_path):

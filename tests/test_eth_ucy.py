@@ -55,8 +55,8 @@ def test_label_tracks_with_a_virtual_robot(tmp_path):
     for r in records:
         question, answer = r.llava["conversations"][0]["value"], r.llava["conversations"][1]["value"]
         assert "<image>" not in question
-        # the virtual robot's goal stays out of these records: no round 2, no goal
-        assert len(r.llava["conversations"]) == 2 and "goal" not in r.label
+        # the virtual robot's goal stays out of these records: no round 2, no goal, no reason
+        assert len(r.llava["conversations"]) == 2 and "goal" not in r.label and "reason" not in r.label
         for p in r.label["pedestrians"]:
             assert f"\n{p['color']}: (" in question                 # its track is given in the question
         assert vqa.parse_round1(answer) == {p["color"]: {k: p[k] for k in ("zone", "distance_bin", "direction",

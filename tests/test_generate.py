@@ -66,11 +66,26 @@ def test_bad_requests_are_clear_errors(tmp_path, capsys):
         assert "needs the 'ray' package" in capsys.readouterr().err
 
 
-def test_round2_states_the_goal(one_worker):
-    records, _ = load_dataset(one_worker)
+def test_round2_states_the_goal_and_explains_with_the_oracles_reason(one_worker, tmp_path):
+    head_on = generate.generate_dataset(out=tmp_path / "head_on", scenes=["frontal_approach"], episodes=1, seed=4,
+                                        every=6, image_size=(96, 72), max_steps=18, progress=False)
+    records = load_dataset(one_worker)[0] + load_dataset(head_on)[0]
     for r in records:
-        question = r.llava["conversations"][2]["value"]
+        goal, reason = r.label["goal"], r.label["reason"]
+        question, answer = r.llava["conversations"][2]["value"], r.llava["conversations"][3]["value"]
         assert question.split(" The robot's goal")[0] in vqa.ROUND2_QUESTIONS
-        assert question.endswith(" " + vqa.goal_sentence(r.label["goal"]))
-    # the crossing episodes start with the goal straight ahead
-    assert records[0].label["goal"]["zone"] == "front"
+        assert question.endswith(" " + vqa.goal_sentence(goal))
+        explanation = answer.split("Explanation: ")[1]
+        assert explanation.endswith(f"chooses to {r.label['action']}.")
+        if reason["kind"] == "clear":
+            assert explanation.startswith("The way to the goal is clear")
+        elif reason["color"] is not None:
+            assert explanation.startswith(f"The pedestrian in the {reason['color']} box")
+            assert reason["color"] in [p["color"] for p in r.label["pedestrians"] if p["track_id"] == reason["id"]]
+        else:
+            assert " box" not in explanation  # an unmarked pedestrian or a wall is never given a colour
+    # the crossing episodes start with the goal straight ahead and nobody in the way
+    assert (records[0].label["goal"]["zone"], records[0].label["reason"]["kind"]) == ("front", "clear")
+    # head-on, the oracle swerves round the walker in the red box and says so
+    assert any(r.label["reason"]["color"] == "red" and r.label["reason"]["relation"] in ("pass_left", "pass_right")
+               for r in records)

@@ -11,6 +11,7 @@ from labeler import vocab, vqa
 from labeler.annotations import load_annotations
 from labeler.config import LabelerConfig
 from labeler.dataset import DatasetWriter, load_dataset
+from labeler.labelling import PedestrianLabel, label_sequence
 from labeler.model import Camera, Frame, Pedestrian, SequenceData
 from labeler.pipeline import write_dataset
 
@@ -216,3 +217,66 @@ def test_round2_states_the_goal_only_where_the_frame_has_one(tmp_path):
     places = [(r.label["goal"]["where"], r.label["goal"]["zone"]) for r in records if "goal" in r.label]
     assert places[0] == ("in_view", "left") and places[-1] == ("out_of_view_left", None)
 
+
+def _label(track_id, colour, zone="front", interaction="trajectory_conflict"):
+    return PedestrianLabel(track_id, colour, zone, "close", 4.0, "S", "continues_moving", interaction, None,
+                           (0.0, 0.0, 1.0, 1.0), (4.0, 0.0), (-1.0, 0.0))
+
+
+def test_explanation_from_the_planners_reason():
+    red, blue = _label(3, "red", "slightly_right", "pass_by"), _label(8, "blue", "front")
+    act = "move slightly left at normal speed"
+    text = vqa.reason_explanation({"kind": "pedestrian", "id": 8, "relation": "pass_left"}, [red, blue], act)
+    assert text == ("The pedestrian in the blue box is directly in front at a close distance, "
+                    "so the robot passes it on the left and chooses to move slightly left at normal speed.")
+    stop = vqa.reason_explanation({"kind": "pedestrian", "id": 3, "relation": "yield"}, [red, blue], "stop")
+    assert stop.startswith("The pedestrian in the red box")
+    assert stop.endswith("so the robot yields to it and chooses to stop.")
+    # a pedestrian that is not marked is never given another's colour
+    hidden = vqa.reason_explanation({"kind": "pedestrian", "id": 5, "relation": "pass_behind"}, [red, blue], act,
+                                    in_view_ids={3, 5, 8})
+    gone = vqa.reason_explanation({"kind": "pedestrian", "id": 6, "relation": "slow_down"}, [red, blue], act,
+                                  in_view_ids={3, 5, 8})
+    assert hidden == ("A pedestrian that is not marked is close to the robot's path, so the robot passes behind it "
+                      "and chooses to move slightly left at normal speed.")
+    assert gone.startswith("A pedestrian out of view is close to the robot's path, so the robot slows down near it")
+    assert "box" not in hidden + gone
+    wall = vqa.reason_explanation({"kind": "wall", "id": None, "relation": "pass_right"}, [red], act)
+    assert wall.startswith("A wall is close to the robot's path, so the robot passes it on the right")
+    clear = vqa.reason_explanation({"kind": "clear", "id": None, "relation": None}, [red, blue], act)
+    assert clear == "The way to the goal is clear, so the robot chooses to move slightly left at normal speed."
+    for bad in ({"kind": "pedestrian", "id": 3, "relation": "dance"}, {"kind": "wall", "relation": "pass_behind"},
+                {"kind": "cloud"}):
+        with pytest.raises(ValueError):
+            vqa.reason_explanation(bad, [red], act)
+
+
+def test_records_explain_with_the_frames_reason(tmp_path):
+    """Round 2 and labels.jsonl take the frame's reason; frames without one keep the old template."""
+    (seq,) = crowd_sequences(n_seq=1)
+    labelled = label_sequence(seq)
+    # per labelled frame: the farthest marked pedestrian, then one never in view, then none
+    for k, lf in enumerate(labelled):
+        if k % 3 == 0 and lf.pedestrians:
+            lf.frame.reason = {"kind": "pedestrian", "id": lf.pedestrians[-1].track_id, "relation": "pass_right"}
+        elif k % 3 == 1:
+            lf.frame.reason = {"kind": "pedestrian", "id": 99, "relation": "yield"}
+    build(tmp_path / "ds", sequences=[seq])
+    records, _ = load_dataset(tmp_path / "ds")
+    named = 0
+    for r, lf in zip(records, labelled):
+        explanation = r.llava["conversations"][3]["value"].split("Explanation: ")[1]
+        reason = lf.frame.reason
+        if reason is None:
+            assert "reason" not in r.label
+            assert explanation == vqa.automatic_explanation(lf.pedestrians, r.label["action"])
+        elif reason["id"] == 99:
+            assert r.label["reason"] == {**reason, "color": None}
+            assert explanation.startswith("A pedestrian out of view") and "yields to it" in explanation
+        else:
+            colour = r.label["pedestrians"][-1]["color"]
+            assert r.label["reason"] == {**reason, "color": colour}
+            assert explanation.startswith(f"The pedestrian in the {colour} box")
+            assert "passes it on the right" in explanation
+            named += colour != "red"  # not simply the nearest one
+    assert named >= 2

@@ -108,3 +108,140 @@ def test_make_policy_specs_and_errors():
         make_policy("vlm:")
     with pytest.raises(FileNotFoundError, match="not a model folder"):
         make_policy("vlm:/nonexistent/model")
+
+
+CAMERA_INFO = {"K": [[190.7, 0.0, 160.0], [0.0, 190.7, 120.0], [0.0, 0.0, 1.0]], "width": 320, "height": 240,
+               "T_robot_camera": [[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 1.1],
+                                  [0.0, 0.0, 0.0, 1.0]]}
+
+
+def frame_info(peds, walls=(), goal=(10.0, 0.0), v=1.0):
+    """An env-like info dict built by hand: robot at the world origin facing +x (world = robot
+    frame), each pedestrian (id, position, velocity) boxed by the camera model when in view."""
+    from labeler.model import Camera
+
+    camera = Camera.from_info(CAMERA_INFO)
+    rows = []
+    for pid, pos, vel in peds:
+        box, valid = camera.boxes(np.array([pos]), 1.7, 0.5)
+        rows.append({"id": pid, "position": list(pos), "velocity": list(vel), "world_position": list(pos),
+                     "world_velocity": list(vel), "bbox": box[0].tolist() if valid[0] else None,
+                     "visible_fraction": 1.0 if valid[0] else 0.0, "group": None, "radius": 0.3})
+    info = {"t": 0.0, "step": 0, "dt": 0.2, "camera": CAMERA_INFO, "pedestrians": rows,
+            "walls": [list(w) for w in walls],
+            "robot": {"x": 0.0, "y": 0.0, "yaw": 0.0, "v": v, "omega": 0.0, "radius": 0.3, "goal": list(goal),
+                      "goal_tolerance": 0.5}}
+    return {"goal": np.array(goal), "velocity": np.array([v, 0.0])}, info
+
+
+def side_agrees(reason, action, seek):
+    """The relation's side is the chosen heading's side of the goal-seeking heading, never the
+    chosen heading's opposite side; a yield is a stop."""
+    from policy.actions import HEADINGS
+
+    turn = HEADINGS.index(seek.heading) - HEADINGS.index(action.heading)  # > 0: chose left of seek
+    relation = reason["relation"]
+    if relation == "yield":
+        return action.speed == "stop"
+    if relation == "pass_left":
+        return turn > 0 and not action.heading.endswith("right")
+    if relation == "pass_right":
+        return turn < 0 and not action.heading.endswith("left")
+    if relation == "pass_behind":
+        return turn != 0
+    if relation == "slow_down":
+        return turn == 0 and action.speed == "slow"
+    return relation == "keep_distance" or (reason["kind"] == "clear" and relation is None)
+
+
+def test_oracle_reason_names_the_pedestrian_in_its_path_not_the_nearest():
+    from labeler.dataset import automatic_round2
+    from labeler.labelling import label_sequence
+    from labeler.model import frames_from_info
+    from policy.baselines import goal_heading
+
+    # 7: standing beside the path, nearer; 4: walking head-on along it
+    obs, info = frame_info([(7, (2.5, 1.6), (0.0, 0.0)), (4, (4.5, 0.0), (-1.0, 0.0))])
+    decision = OraclePolicy().decide(obs, info)
+    assert decision.reason["kind"] == "pedestrian" and decision.reason["id"] == 4
+    assert decision.reason["relation"] in ("pass_left", "pass_right", "yield", "slow_down")
+    assert side_agrees(decision.reason, decision.action, Action(goal_heading(obs["goal"]), "normal"))
+    # through the labeler: 7 is nearer, so red; the explanation names 4, in blue
+    (frame,) = frames_from_info([info])
+    frame.action, frame.reason = decision.action.phrase(), decision.reason
+    (lf,) = label_sequence([frame])
+    assert [(p.track_id, p.color) for p in lf.pedestrians] == [(7, "red"), (4, "blue")]
+    explanation = automatic_round2(lf, frame.action).explanation
+    assert explanation.startswith("The pedestrian in the blue box is directly in front") and "red" not in explanation
+    assert explanation.endswith(f"and chooses to {decision.action.phrase()}.")
+
+
+def test_oracle_reason_for_a_crossing_pedestrian_a_wall_and_a_clear_way():
+    from policy.baselines import reason_relation
+
+    # crossing from the robot's left to its right just ahead: let it pass, or go behind it (left)
+    obs, info = frame_info([(2, (2.5, 1.2), (0.0, -1.2))])
+    decision = OraclePolicy().decide(obs, info)
+    assert decision.reason["id"] == 2 and decision.reason["relation"] in ("yield", "pass_behind", "slow_down")
+    # a wall just right of the straight path
+    obs, info = frame_info([], walls=[(0.5, -0.45, 6.0, -0.45)])
+    decision = OraclePolicy().decide(obs, info)
+    assert decision.reason["kind"] == "wall" and decision.reason["id"] is None
+    assert decision.reason["relation"] != "pass_right"  # never towards the wall
+    # nobody near the way: clear, and the action is the goal-seeking one
+    obs, info = frame_info([(1, (3.0, 6.0), (0.0, 0.0))])
+    decision = OraclePolicy().decide(obs, info)
+    assert decision.reason == {"kind": "clear", "id": None, "relation": None}
+    assert decision.action == Action("straight", "normal")
+    # the relation rule itself: the side follows the chosen heading relative to the goal-seeking one
+    seek = Action("straight", "normal")
+    assert reason_relation(Action("slightly_left", "normal"), seek, 0.0, 0.3) == "pass_left"
+    assert reason_relation(Action("right", "slow"), seek, None, 0.3) == "pass_right"
+    assert reason_relation(Action("slightly_left", "normal"), seek, -0.8, 0.3) == "pass_behind"  # it moves right
+    assert reason_relation(Action("slightly_left", "normal"), seek, 0.8, 0.3) == "pass_left"  # it moves left too
+    assert reason_relation(Action("straight", "slow"), seek, 0.0, 0.3) == "slow_down"
+    assert reason_relation(Action("left", "stop"), seek, 0.0, 0.3) == "yield"
+    assert reason_relation(seek, seek, 0.0, 0.3) == "keep_distance"
+    # right of a goal-seeking "left" but still a left heading: no side is named
+    assert reason_relation(Action("slightly_left", "normal"), Action("left", "normal"), 0.0, 0.3) == "keep_distance"
+
+
+def test_oracle_reasons_agree_with_its_actions_over_an_episode():
+    from policy.baselines import goal_heading
+
+    env = autospatial_sim.make_env("dense_crowd", camera=False)
+    try:
+        obs, info = env.reset(seed=2)
+        policy = OraclePolicy()
+        policy.reset(2)
+        kinds = set()
+        for _ in range(60):
+            out = policy.act(obs, info)
+            ids = {p["id"] for p in info["pedestrians"]}
+            reason = out.reason
+            kinds.add(reason["kind"])
+            assert reason["kind"] != "pedestrian" or reason["id"] in ids
+            seek = Action(goal_heading(np.asarray(obs["goal"], float)), "normal")
+            assert side_agrees(reason, out.action, seek), (reason, out.action, seek)
+            obs, _, terminated, truncated, info = env.step(out.command)
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
+    assert "pedestrian" in kinds
+
+
+def test_policy_output_carries_the_held_decisions_reason():
+    class Reasoned(Counting):
+        def decide(self, observation, info):
+            decision = super().decide(observation, info)
+            decision.reason = {"kind": "pedestrian", "id": self.calls, "relation": "yield"}
+            return decision
+
+    policy = Reasoned(decision_period=2)
+    obs, info = {"velocity": np.zeros(2, np.float32)}, {"dt": 0.2}
+    outs = [policy.act(obs, info) for _ in range(3)]
+    assert [o.reason["id"] for o in outs] == [1, 1, 2]
+    outs[0].reason["id"] = 42  # a copy: the held decision is untouched
+    assert policy.act(obs, info).reason["id"] == 2
+    assert make_policy("straight").act(*frame_info([])).reason is None
