@@ -81,8 +81,12 @@ def main() -> None:
 
         policy = VLMPolicy(model_dir, decision_period=1, max_new_tokens=args.tokens, device=args.device)
         obs = {"image": image, "goal": np.array([8.0, 0.0], np.float32), "velocity": np.zeros(2, np.float32)}
-        info = {"dt": 0.2, "pedestrians": [{"id": 0, "position": [4.0, 1.0], "bbox": [30, 40, 45, 90],
-                                            "visible_fraction": 1.0}]}
+        from labeler.model import Camera
+
+        camera = Camera.pinhole(width=160, height=120, hfov_deg=80.0, mount_height_m=1.1)  # grounds the goal
+        info = {"dt": 0.2, "camera": {"K": camera.K.tolist(), "width": 160, "height": 120,
+                                      "T_robot_camera": camera.T_robot_camera.tolist()},
+                "pedestrians": [{"id": 0, "position": [4.0, 1.0], "bbox": [30, 40, 45, 90], "visible_fraction": 1.0}]}
         policy.reset()
         times = [policy.act(obs, info).decision_time_s for _ in range(3)]
         print(f"VLMPolicy decision (2 rounds, {args.tokens} tokens each): {np.median(times):.3f} s")

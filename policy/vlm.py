@@ -3,7 +3,9 @@
 Each decision: the pedestrians worth naming are picked and colour-boxed with ``labeler.marking``
 (the same rule and colours as the training images), the model answers the round-1 question of
 the dataset (perception, prediction, interaction, reasoning), then the round-2 question (groups,
-final action, explanation), in one conversation. The final action is parsed into the closed
+final action, explanation), in one conversation. The round-2 question states the robot's goal
+exactly as a simulated record of the same frame does (the labeler's ``ground_goal`` with the
+frame's camera), since the action to learn depends on it. The final action is parsed into the closed
 vocabulary; an answer without one becomes stop and is flagged invalid.
 
 One frame, not a history: the renderer turns each pedestrian's body to face its walking
@@ -14,7 +16,6 @@ length.
 """
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -22,28 +23,29 @@ from typing import Any
 import numpy as np
 
 from labeler import vqa
+from labeler.config import LabelerConfig
+from labeler.grounding import ground_goal
 from labeler.marking import PALETTE, draw_marks, select_marked
-from labeler.vocab import phrase as vocab_phrase
+from labeler.model import Camera
 from policy.actions import parse_action
 from policy.answer import parse_answer
 from policy.base import Decision, Policy
 from policy.conversation import user_message
 from policy.prompts import system_prompt
 
+# The round-2 template the policy asks: one of labeler.vqa.ROUND2_QUESTIONS, which dataset records
+# draw from at random, so the model has been trained on this wording.
+ROUND2_TEMPLATE = 0
 
-def goal_sentence(goal: np.ndarray) -> str:
-    """The goal in the grounding vocabulary, e.g. "The robot's goal is 8.5 m away, slightly to the left."."""
-    distance = float(np.hypot(goal[0], goal[1]))
-    bearing = math.degrees(math.atan2(goal[1], goal[0]))  # + = left
-    if goal[0] <= 0:
-        where = "behind the robot, to the left" if bearing > 0 else "behind the robot, to the right"
-    elif abs(bearing) < 10:
-        where = vocab_phrase("zone", "front")
-    elif abs(bearing) < 30:
-        where = vocab_phrase("zone", "slightly_left" if bearing > 0 else "slightly_right")
-    else:
-        where = vocab_phrase("zone", "left" if bearing > 0 else "right")
-    return f"The robot's goal is {distance:.1f} m away, {where}."
+
+def frame_goal(observation: Mapping[str, Any], info: Mapping[str, Any],
+               config: LabelerConfig | None = None) -> dict[str, Any]:
+    """The goal (``observation["goal"]``, robot frame) grounded by the labeler's own rule with the
+    frame's camera (``info["camera"]``), as the dataset grounds a simulated record's goal."""
+    if not info.get("camera"):
+        raise ValueError("the goal's zone needs info['camera'] (K, width, height, T_robot_camera); "
+                         "or leave the goal out (with_goal=False)")
+    return ground_goal(np.asarray(observation["goal"], dtype=float), Camera.from_info(info["camera"]), config)
 
 
 def at_size(image: np.ndarray, pedestrians: list, size: list[int] | None) -> tuple[np.ndarray, list]:
@@ -64,15 +66,16 @@ def at_size(image: np.ndarray, pedestrians: list, size: list[int] | None) -> tup
 class VLMPolicy(Policy):
     """Drives the robot with a local image-text-to-text model (see the module docstring).
 
-    ``goal_hint``: add the goal to the round-2 question; ``None`` = only for checkpoints not
-    trained by this project (their training questions never held it). ``rounds=1`` asks one
-    question for all five parts (for vanilla models).
+    ``with_goal``: state the goal in the round-2 question as the simulated records do (the
+    default, for every model); ``False`` asks the question of records without a goal (CODa,
+    manual annotations), e.g. for vanilla experiments. ``rounds=1`` asks one question for all
+    five parts (for vanilla models).
     """
 
     name = "vlm"
 
     def __init__(self, model_dir: str | Path, decision_period: int = 5, limits: Any = None, *,
-                 max_new_tokens: int = 384, rounds: int = 2, goal_hint: bool | None = None,
+                 max_new_tokens: int = 384, rounds: int = 2, with_goal: bool = True,
                  device: str | None = None, dtype: str | None = None, do_sample: bool = False,
                  temperature: float = 1.0, min_visible: float = 0.3, max_marked: int = len(PALETTE)) -> None:
         super().__init__(decision_period=decision_period, limits=limits)
@@ -86,7 +89,7 @@ class VLMPolicy(Policy):
         self.model_name = self.loaded.name
         self.rounds = rounds
         marker = read_marker(self.model_dir)
-        self.goal_hint = (not marker.get("trained")) if goal_hint is None else goal_hint
+        self.with_goal = bool(with_goal)
         self.image_size = marker.get("image_size")  # boxes are drawn at the training images' size
         self.max_new_tokens = int(max_new_tokens)
         self.do_sample, self.temperature = do_sample, temperature
@@ -106,15 +109,17 @@ class VLMPolicy(Policy):
         image = draw_marks(image, marked)
         colours = [colour for _, colour in marked]
         question = vqa.round1_question(colours, template=0, image=False)
-        goal = goal_sentence(np.asarray(observation["goal"], dtype=float)) if self.goal_hint else ""
+        goal = frame_goal(observation, info) if self.with_goal else None
+        # Exactly the question of a dataset record of this frame (template ROUND2_TEMPLATE).
+        follow_up = vqa.round2_question(goal=goal, template=ROUND2_TEMPLATE)
         if self.rounds == 1:
-            question = f"{question} {goal} Then choose the robot's final action and explain it.".replace("  ", " ")
+            where = vqa.goal_sentence(goal) if goal is not None else ""
+            question = f"{question} {where} Then choose the robot's final action and explain it.".replace("  ", " ")
         messages = ([{"role": "system", "content": self.system}] if self.system else []) + [
             user_message(question, image=True)]
         first = self._ask(messages, image)
         texts, prompts = [first], [question]
         if self.rounds == 2:
-            follow_up = f"{vqa.ROUND2_QUESTIONS[0]} {goal}".strip()
             messages += [{"role": "assistant", "content": first}, user_message(follow_up, image=False)]
             texts.append(self._ask(messages, image))
             prompts.append(follow_up)

@@ -6,7 +6,7 @@ from policy import make_policy
 from policy.actions import STOP, Action
 from policy.answer import parse_answer
 from policy.tiny import TinyConfig, build_tiny_model
-from policy.vlm import VLMPolicy, goal_sentence
+from policy.vlm import VLMPolicy
 
 SMALL = TinyConfig(image_size=32, patch_size=8, vision_hidden=16, vision_layers=1, vision_heads=2, text_hidden=32,
                    text_layers=1, text_heads=2, text_kv_heads=1, text_intermediate=64, vocab_size=400)
@@ -57,8 +57,9 @@ def test_answer_parts_and_action_come_from_both_rounds(tiny_dir, monkeypatch):
     monkeypatch.setattr(policy, "_ask", lambda messages, image: next(answers))
     obs = {"image": np.zeros((48, 64, 3), np.uint8), "goal": np.array([5.0, 0.0], np.float32),
            "velocity": np.zeros(2, np.float32)}
-    info = {"dt": 0.2, "pedestrians": [{"id": 1, "position": [2.0, 0.0], "bbox": [28, 10, 36, 40],
-                                        "visible_fraction": 1.0}]}
+    info = {"dt": 0.2, "camera": {"K": [[32.0, 0, 32.0], [0, 32.0, 24.0], [0, 0, 1]], "width": 64, "height": 48,
+                                  "T_robot_camera": [[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 1], [0, 0, 0, 1]]},
+            "pedestrians": [{"id": 1, "position": [2.0, 0.0], "bbox": [28, 10, 36, 40], "visible_fraction": 1.0}]}
     out = policy.act(obs, info)
     assert out.action == Action("slightly_right", "slow") and not out.invalid
     assert out.parts["perception"].startswith("The pedestrian in the red box is directly in front")
@@ -76,7 +77,34 @@ def test_parse_answer_splits_labelled_sections():
     assert parse_answer("")["final_action"] == ""
 
 
-def test_goal_sentence_uses_the_grounding_phrases():
-    assert goal_sentence(np.array([8.0, 0.2])) == "The robot's goal is 8.0 m away, directly in front."
-    assert goal_sentence(np.array([4.0, 1.5])).endswith("slightly to the left.")
-    assert goal_sentence(np.array([1.0, -3.0])).endswith("on the right.")
+def test_round2_asks_the_datasets_question_with_the_goal(tiny_dir, monkeypatch):
+    """Closed loop asks what a simulated record of the same frame asks: the same template, the
+    goal grounded by the labeler with the frame's camera; ``with_goal=False`` leaves it out."""
+    from labeler import vqa
+    from labeler.labelling import label_sequence
+    from labeler.model import frames_from_info
+
+    env = autospatial_sim.make_env("crossing", width=64, height=48)
+    try:
+        obs, info = env.reset(seed=1)
+        prompts = {}
+        for with_goal in (True, False):
+            policy = VLMPolicy(tiny_dir, decision_period=1, with_goal=with_goal)
+            monkeypatch.setattr(policy, "_ask", lambda messages, image: "Final action: stop")
+            prompts[with_goal] = policy.act(obs, info).prompt.splitlines()[-1]
+        for _ in range(4):  # turn left, about 70 degrees: the goal goes out of view on the right
+            obs, *_, info = env.step([0.2, 1.5])
+        policy = VLMPolicy(tiny_dir, decision_period=1)
+        monkeypatch.setattr(policy, "_ask", lambda messages, image: "Final action: stop")
+        turned = policy.act(obs, info).prompt.splitlines()[-1]
+        infos = [env.reset(seed=1)[1], info]
+    finally:
+        env.close()
+    start, later = (lf.goal for lf in label_sequence(frames_from_info(infos)))
+    assert prompts[True] == vqa.round2_question(goal=start, template=0)
+    assert prompts[True].startswith(vqa.ROUND2_QUESTIONS[0])
+    assert "The robot's goal is directly in front" in prompts[True]
+    assert turned == vqa.round2_question(goal=later, template=0) and later["where"] == "out_of_view_right"
+    assert prompts[False] == vqa.ROUND2_QUESTIONS[0]
+    with pytest.raises(ValueError, match="needs info\\['camera'\\]"):
+        VLMPolicy(tiny_dir).act(obs, {**info, "camera": None})
