@@ -67,6 +67,7 @@ class LabelFrames(RolloutHook):
         if frame.label:
             frame.image = observation["image"].copy()
             frame.action = output.action.phrase()
+            frame.reason = output.reason  # why the policy chose it: the round-2 explanation
         self.frames.append(frame)
 
 

@@ -2,6 +2,7 @@
 template variety, round 2 (automatic and manual), the dataset folder layout."""
 import json
 import math
+import random
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from labeler import vocab, vqa
 from labeler.annotations import load_annotations
 from labeler.config import LabelerConfig
 from labeler.dataset import DatasetWriter, load_dataset
+from labeler.labelling import PedestrianLabel, label_sequence
 from labeler.model import Camera, Frame, Pedestrian, SequenceData
 from labeler.pipeline import write_dataset
 
@@ -17,9 +19,9 @@ CAMERA = Camera.pinhole(width=160, height=120, hfov_deg=100)
 ACTIONS = ("move straight at normal speed", "move slightly left at slow speed", "stop")
 
 
-def crowd_sequences(n_seq=3, steps=30, seed=0):
+def crowd_sequences(n_seq=3, steps=30, seed=0, goal=None):
     """Sequences of a robot driving among walkers and standers with groups; every 3rd frame
-    labelled, with an image and an action."""
+    labelled, with an image and an action; ``goal``: the robot's world goal in every frame."""
     rng = np.random.default_rng(seed)
     sequences = []
     for s in range(n_seq):
@@ -42,7 +44,7 @@ def crowd_sequences(n_seq=3, steps=30, seed=0):
             image = np.full((120, 160, 3), 60 + 10 * s, np.uint8)
             frames.append(Frame(t, (0.5 * t, 0.0, 0.0), peds, (0.5, 0.0), CAMERA, frame_id=i, image=image,
                                 label=i % 3 == 0, project_boxes=True,
-                                action=ACTIONS[(i // 3) % len(ACTIONS)]))
+                                action=ACTIONS[(i // 3) % len(ACTIONS)], goal=goal))
         sequences.append(SequenceData(f"sim-s{seed}-e{s}", "simulator", frames))
     return sequences
 
@@ -179,3 +181,102 @@ def test_output_folder_with_foreign_files_is_refused(tmp_path):
     (tmp_path / "mine.txt").write_text("keep me")
     with pytest.raises(ValueError, match="not a dataset"):
         DatasetWriter(tmp_path, "simulator", 0, LabelerConfig())
+
+
+def test_goal_sentence_and_round2_question():
+    far_left = {"where": "in_view", "zone": "slightly_left", "distance_bin": "far", "distance_m": 10.0}
+    assert vqa.goal_sentence(far_left) == "The robot's goal is slightly to the left at a far distance."
+    assert vqa.goal_sentence({"where": "behind", "zone": None, "distance_bin": "close", "distance_m": 4.0}) == (
+        "The robot's goal is behind the robot at a close distance.")
+    beside = {"where": "out_of_view_left", "zone": None, "distance_bin": "very_close", "distance_m": 1.0}
+    assert vqa.goal_sentence(beside) == "The robot's goal is out of view on the left at a very close distance."
+    assert vqa.round2_question(template=1, goal=far_left) == vqa.ROUND2_QUESTIONS[1] + " " + vqa.goal_sentence(far_left)
+    # without a goal the question and the draw from the record's RNG are what they always were
+    a, b = random.Random(3), random.Random(3)
+    assert [vqa.round2_question(a) for _ in range(9)] == [b.choice(vqa.ROUND2_QUESTIONS) for _ in range(9)]
+
+
+def test_round2_states_the_goal_only_where_the_frame_has_one(tmp_path):
+    path = tmp_path / "manual.jsonl"
+    path.write_text(json.dumps({"id": "sim-s0-e0-f0009", "final_action": "stop", "explanation": "Wait."}) + "\n")
+    with_goal = crowd_sequences(n_seq=1, goal=(3.0, 2.5))
+    without = crowd_sequences(n_seq=2)[1:]
+    build(tmp_path / "ds", sequences=with_goal + without, annotations=load_annotations(path))
+    records, _ = load_dataset(tmp_path / "ds")
+    assert len(records) == 20
+    for r in records:
+        question = r.llava["conversations"][2]["value"]
+        if r.label["episode"] == "sim-s0-e1" or r.label["round2"] == "manual":
+            assert question in vqa.ROUND2_QUESTIONS  # unchanged: no goal known, or a manual answer
+            assert ("goal" in r.label) == (r.label["episode"] == "sim-s0-e0")
+        else:
+            goal = r.label["goal"]
+            assert question.endswith(" " + vqa.goal_sentence(goal)) and question.split(" The robot's goal")[0] in (
+                vqa.ROUND2_QUESTIONS)
+    # the robot drives along world +x past (3, 2.5): the goal swings from the left out of view
+    places = [(r.label["goal"]["where"], r.label["goal"]["zone"]) for r in records if "goal" in r.label]
+    assert places[0] == ("in_view", "left") and places[-1] == ("out_of_view_left", None)
+
+
+def _label(track_id, colour, zone="front", interaction="trajectory_conflict"):
+    return PedestrianLabel(track_id, colour, zone, "close", 4.0, "S", "continues_moving", interaction, None,
+                           (0.0, 0.0, 1.0, 1.0), (4.0, 0.0), (-1.0, 0.0))
+
+
+def test_explanation_from_the_planners_reason():
+    red, blue = _label(3, "red", "slightly_right", "pass_by"), _label(8, "blue", "front")
+    act = "move slightly left at normal speed"
+    text = vqa.reason_explanation({"kind": "pedestrian", "id": 8, "relation": "pass_left"}, [red, blue], act)
+    assert text == ("The pedestrian in the blue box is directly in front at a close distance, "
+                    "so the robot passes it on the left and chooses to move slightly left at normal speed.")
+    stop = vqa.reason_explanation({"kind": "pedestrian", "id": 3, "relation": "yield"}, [red, blue], "stop")
+    assert stop.startswith("The pedestrian in the red box")
+    assert stop.endswith("so the robot yields to it and chooses to stop.")
+    # a pedestrian that is not marked is never given another's colour
+    hidden = vqa.reason_explanation({"kind": "pedestrian", "id": 5, "relation": "pass_behind"}, [red, blue], act,
+                                    in_view_ids={3, 5, 8})
+    gone = vqa.reason_explanation({"kind": "pedestrian", "id": 6, "relation": "slow_down"}, [red, blue], act,
+                                  in_view_ids={3, 5, 8})
+    assert hidden == ("A pedestrian that is not marked is close to the robot's path, so the robot passes behind it "
+                      "and chooses to move slightly left at normal speed.")
+    assert gone.startswith("A pedestrian out of view is close to the robot's path, so the robot slows down near it")
+    assert "box" not in hidden + gone
+    wall = vqa.reason_explanation({"kind": "wall", "id": None, "relation": "pass_right"}, [red], act)
+    assert wall.startswith("A wall is close to the robot's path, so the robot passes it on the right")
+    clear = vqa.reason_explanation({"kind": "clear", "id": None, "relation": None}, [red, blue], act)
+    assert clear == "The way to the goal is clear, so the robot chooses to move slightly left at normal speed."
+    for bad in ({"kind": "pedestrian", "id": 3, "relation": "dance"}, {"kind": "wall", "relation": "pass_behind"},
+                {"kind": "cloud"}):
+        with pytest.raises(ValueError):
+            vqa.reason_explanation(bad, [red], act)
+
+
+def test_records_explain_with_the_frames_reason(tmp_path):
+    """Round 2 and labels.jsonl take the frame's reason; frames without one keep the old template."""
+    (seq,) = crowd_sequences(n_seq=1)
+    labelled = label_sequence(seq)
+    # per labelled frame: the farthest marked pedestrian, then one never in view, then none
+    for k, lf in enumerate(labelled):
+        if k % 3 == 0 and lf.pedestrians:
+            lf.frame.reason = {"kind": "pedestrian", "id": lf.pedestrians[-1].track_id, "relation": "pass_right"}
+        elif k % 3 == 1:
+            lf.frame.reason = {"kind": "pedestrian", "id": 99, "relation": "yield"}
+    build(tmp_path / "ds", sequences=[seq])
+    records, _ = load_dataset(tmp_path / "ds")
+    named = 0
+    for r, lf in zip(records, labelled):
+        explanation = r.llava["conversations"][3]["value"].split("Explanation: ")[1]
+        reason = lf.frame.reason
+        if reason is None:
+            assert "reason" not in r.label
+            assert explanation == vqa.automatic_explanation(lf.pedestrians, r.label["action"])
+        elif reason["id"] == 99:
+            assert r.label["reason"] == {**reason, "color": None}
+            assert explanation.startswith("A pedestrian out of view") and "yields to it" in explanation
+        else:
+            colour = r.label["pedestrians"][-1]["color"]
+            assert r.label["reason"] == {**reason, "color": colour}
+            assert explanation.startswith(f"The pedestrian in the {colour} box")
+            assert "passes it on the right" in explanation
+            named += colour != "red"  # not simply the nearest one
+    assert named >= 2
