@@ -34,7 +34,7 @@ def main() -> None:
     from policy.batching import collate, encode
     from policy.generation import generate_batch, load_model
     from policy.tiny import build_tiny_model
-    from policy.vlm import VLMPolicy
+    from policy.vlm import VLMConfig, VLMPolicy
 
     rng = np.random.default_rng(0)
     image = rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)
@@ -79,7 +79,7 @@ def main() -> None:
             print(f"decode: {torch.get_num_threads()} threads {default_threads * 1000:.2f} ms/token vs 1 thread "
                   f"{one * 1000:.2f} -> {default_threads / one:.1f}x faster with 1 thread")
 
-        policy = VLMPolicy(model_dir, decision_period=1, max_new_tokens=args.tokens, device=args.device)
+        policy = VLMPolicy(model_dir, VLMConfig(decision_period=1, max_new_tokens=args.tokens, device=args.device))
         obs = {"image": image, "goal": np.array([8.0, 0.0], np.float32), "velocity": np.zeros(2, np.float32)}
         from labeler.model import Camera
 

@@ -5,6 +5,7 @@ VLM (and torch) is imported only when a ``vlm:`` spec asks for it.
 """
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 from policy.actions import ALL_ACTIONS, HEADINGS, SPEEDS, STOP, Action, parse_action
@@ -21,9 +22,13 @@ def make_policy(spec: str, **kwargs: Any) -> Policy:
     if name == "vlm":
         if not arg:
             raise ValueError(f"policy spec {spec!r}: 'vlm' needs a model folder, e.g. 'vlm:models/tiny'")
-        from policy.vlm import VLMPolicy
+        from policy.vlm import VLMConfig, VLMPolicy
 
-        return VLMPolicy(arg, **kwargs)
+        limits = kwargs.pop("limits", None)
+        unknown = set(kwargs) - {f.name for f in dataclasses.fields(VLMConfig)}
+        if unknown:
+            raise ValueError(f"policy spec {spec!r}: unknown option(s) {sorted(unknown)} (fields of policy.vlm.VLMConfig)")
+        return VLMPolicy(arg, VLMConfig(**kwargs), limits=limits)
     if arg:
         raise ValueError(f"policy spec {spec!r}: only 'vlm' takes an argument")
     from policy import baselines

@@ -406,8 +406,10 @@ def train(options: TrainOptions, progress: bool = True) -> dict[str, Any]:
         "first_loss": losses[0] if losses else None, "final_loss": running,
         "skipped_records": len(skipped), "system_prompt": opts.system_prompt,
         "dataset_manifest_seed": manifest.get("seed"),
-        # the policy draws its boxes at this size in closed loop, as the training images had them
+        # the policy draws its boxes at this size in closed loop, as the training images had them,
+        # and marks and grounds with the dataset's labeler settings (min_visible, max_marked, zones)
         "image_size": _image_size(samples),
+        "labeler": (manifest.get("configuration") or {}).get("labeler"),
     }
     if opts.model != TINY:
         summary["name"] = f"{Path(opts.model).name} fine-tuned on {data_dir.name}"

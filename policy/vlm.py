@@ -16,7 +16,10 @@ length.
 """
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -63,68 +66,96 @@ def at_size(image: np.ndarray, pedestrians: list, size: list[int] | None) -> tup
     return resized, scaled
 
 
-class VLMPolicy(Policy):
-    """Drives the robot with a local image-text-to-text model (see the module docstring).
+@dataclass(frozen=True)
+class VLMConfig:
+    """How the VLM policy asks and decides (SI units; None = from the model folder or the default).
 
-    ``with_goal``: state the goal in the round-2 question as the simulated records do (the
-    default, for every model); ``False`` asks the question of records without a goal (CODa,
-    manual annotations), e.g. for vanilla experiments. ``rounds=1`` asks one question for all
-    five parts (for vanilla models).
+    ``min_visible``, ``max_marked`` and the zone / distance bins come from the labeler settings the
+    model was trained with (stored in its folder by ``train``), so closed-loop images carry the same
+    boxes as the training images; set them here only to override that.
     """
+
+    decision_period: int = 5        # env steps between decisions; the action is held in between
+    max_new_tokens: int = 384
+    rounds: int = 2                 # 2: the dataset's two questions; 1: one question (vanilla models)
+    with_goal: bool = True          # state the goal in round 2, as simulated records do
+    device: str | None = None       # torch device (default: cuda if available, else cpu)
+    dtype: str | None = None        # default: bf16 on CUDA, fp32 on CPU
+    do_sample: bool = False         # greedy by default
+    temperature: float = 1.0
+    min_visible: float | None = None
+    max_marked: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.rounds not in (1, 2):
+            raise ValueError(f"VLMConfig.rounds must be 1 or 2, got {self.rounds}")
+        if int(self.decision_period) < 1 or int(self.max_new_tokens) < 1:
+            raise ValueError("VLMConfig.decision_period and max_new_tokens must be >= 1")
+        if not (self.temperature > 0 and math.isfinite(self.temperature)):
+            raise ValueError(f"VLMConfig.temperature must be a finite number > 0, got {self.temperature}")
+        if self.min_visible is not None and not 0.0 <= self.min_visible <= 1.0:
+            raise ValueError(f"VLMConfig.min_visible must be in [0, 1], got {self.min_visible}")
+        if self.max_marked is not None and not 1 <= self.max_marked <= len(PALETTE):
+            raise ValueError(f"VLMConfig.max_marked must be in [1, {len(PALETTE)}], got {self.max_marked}")
+
+
+class VLMPolicy(Policy):
+    """Drives the robot with a local image-text-to-text model (see the module docstring and
+    :class:`VLMConfig`). ``with_goal=False`` asks the question of records without a goal (CODa,
+    manual annotations), e.g. for vanilla experiments; ``rounds=1`` asks one question for all five
+    parts (for vanilla models)."""
 
     name = "vlm"
 
-    def __init__(self, model_dir: str | Path, decision_period: int = 5, limits: Any = None, *,
-                 max_new_tokens: int = 384, rounds: int = 2, with_goal: bool = True,
-                 device: str | None = None, dtype: str | None = None, do_sample: bool = False,
-                 temperature: float = 1.0, min_visible: float = 0.3, max_marked: int = len(PALETTE)) -> None:
-        super().__init__(decision_period=decision_period, limits=limits)
+    def __init__(self, model_dir: str | Path, config: VLMConfig | None = None, limits: Any = None) -> None:
+        config = config or VLMConfig()
+        super().__init__(decision_period=config.decision_period, limits=limits)
         from policy.generation import load_model
         from policy.tiny import read_marker
 
-        if rounds not in (1, 2):
-            raise ValueError(f"rounds must be 1 or 2, got {rounds}")
+        self.config = config
         self.model_dir = Path(model_dir)
-        self.loaded = load_model(self.model_dir, device=device, dtype=dtype)
+        self.loaded = load_model(self.model_dir, device=config.device, dtype=config.dtype)
         self.model_name = self.loaded.name
-        self.rounds = rounds
         marker = read_marker(self.model_dir)
-        self.with_goal = bool(with_goal)
         self.image_size = marker.get("image_size")  # boxes are drawn at the training images' size
-        self.max_new_tokens = int(max_new_tokens)
-        self.do_sample, self.temperature = do_sample, temperature
-        self.min_visible, self.max_marked = min_visible, max_marked
+        labeler = LabelerConfig.from_dict(marker["labeler"], source=f"{self.model_dir}: labeler settings") \
+            if marker.get("labeler") else LabelerConfig()
+        overrides = {k: v for k, v in (("min_visible", config.min_visible), ("max_marked", config.max_marked))
+                     if v is not None}
+        self.labeler = dataclasses.replace(labeler, **overrides) if overrides else labeler
         self.system = system_prompt() if self.loaded.system_prompt else None
 
     def _ask(self, messages: list[dict[str, Any]], image: np.ndarray) -> str:
         from policy.generation import generate_batch
 
-        return generate_batch(self.loaded, [messages], [image], max_new_tokens=self.max_new_tokens,
-                              do_sample=self.do_sample, temperature=self.temperature)[0]
+        c = self.config
+        return generate_batch(self.loaded, [messages], [image], max_new_tokens=c.max_new_tokens,
+                              do_sample=c.do_sample, temperature=c.temperature)[0]
 
     def decide(self, observation: Mapping[str, Any], info: Mapping[str, Any]) -> Decision:
         image, pedestrians = at_size(np.asarray(observation["image"], dtype=np.uint8),
                                      info.get("pedestrians", []), self.image_size)
-        marked = select_marked(pedestrians, self.min_visible, self.max_marked)
+        marked = select_marked(pedestrians, self.labeler.min_visible, self.labeler.max_marked)
         image = draw_marks(image, marked)
         colours = [colour for _, colour in marked]
         question = vqa.round1_question(colours, template=0, image=False)
-        goal = frame_goal(observation, info) if self.with_goal else None
+        goal = frame_goal(observation, info, self.labeler) if self.config.with_goal else None
         # Exactly the question of a dataset record of this frame (template ROUND2_TEMPLATE).
         follow_up = vqa.round2_question(goal=goal, template=ROUND2_TEMPLATE)
-        if self.rounds == 1:
+        if self.config.rounds == 1:
             where = vqa.goal_sentence(goal) if goal is not None else ""
             question = f"{question} {where} Then choose the robot's final action and explain it.".replace("  ", " ")
         messages = ([{"role": "system", "content": self.system}] if self.system else []) + [
             user_message(question, image=True)]
         first = self._ask(messages, image)
         texts, prompts = [first], [question]
-        if self.rounds == 2:
+        if self.config.rounds == 2:
             messages += [{"role": "assistant", "content": first}, user_message(follow_up, image=False)]
             texts.append(self._ask(messages, image))
             prompts.append(follow_up)
         parts = parse_answer(first)
-        if self.rounds == 2:
+        if self.config.rounds == 2:
             second = parse_answer(texts[1])
             # Round 2 has no perception: unlabelled leading text there is the action itself.
             lead = second.pop("perception", "")

@@ -6,7 +6,7 @@ from policy import make_policy
 from policy.actions import STOP, Action
 from policy.answer import parse_answer
 from policy.tiny import TinyConfig, build_tiny_model
-from policy.vlm import VLMPolicy
+from policy.vlm import VLMConfig, VLMPolicy
 from autospatial_sim.camera import CameraConfig
 
 SMALL = TinyConfig(image_size=32, patch_size=8, vision_hidden=16, vision_layers=1, vision_heads=2, text_hidden=32,
@@ -46,7 +46,7 @@ def test_untrained_vlm_drives_an_episode_end_to_end(tiny_dir):
 
 
 def test_answer_parts_and_action_come_from_both_rounds(tiny_dir, monkeypatch):
-    policy = VLMPolicy(tiny_dir, decision_period=1)
+    policy = VLMPolicy(tiny_dir, VLMConfig(decision_period=1))
     answers = iter([
         "Perception: The pedestrian in the red box is directly in front at a close distance and moving towards south.\n"
         "Prediction: The pedestrian in the red box continues moving towards south.\n"
@@ -90,12 +90,12 @@ def test_round2_asks_the_datasets_question_with_the_goal(tiny_dir, monkeypatch):
         obs, info = env.reset(seed=1)
         prompts = {}
         for with_goal in (True, False):
-            policy = VLMPolicy(tiny_dir, decision_period=1, with_goal=with_goal)
+            policy = VLMPolicy(tiny_dir, VLMConfig(decision_period=1, with_goal=with_goal))
             monkeypatch.setattr(policy, "_ask", lambda messages, image: "Final action: stop")
             prompts[with_goal] = policy.act(obs, info).prompt.splitlines()[-1]
         for _ in range(4):  # turn left, about 70 degrees: the goal goes out of view on the right
             obs, *_, info = env.step([0.2, 1.5])
-        policy = VLMPolicy(tiny_dir, decision_period=1)
+        policy = VLMPolicy(tiny_dir, VLMConfig(decision_period=1))
         monkeypatch.setattr(policy, "_ask", lambda messages, image: "Final action: stop")
         turned = policy.act(obs, info).prompt.splitlines()[-1]
         infos = [env.reset(seed=1)[1], info]

@@ -43,7 +43,9 @@ def write_dataset(folder, n=24):
                                                           "distance_bin": "close", "direction": "N"}]})
     (folder / "llava.json").write_text(json.dumps(llava))
     (folder / "labels.jsonl").write_text("".join(json.dumps(label) + "\n" for label in labels))
-    (folder / "manifest.json").write_text(json.dumps({"source": "test"}))
+    # a dataset marked with a stricter rule than the default (min_visible 0.3)
+    (folder / "manifest.json").write_text(json.dumps({"source": "test", "configuration": {
+        "labeler": {"min_visible": 0.55, "max_marked": 3}}}))
     return folder
 
 
@@ -195,3 +197,23 @@ def test_lora_run_saves_a_merged_model_and_its_adapter(dataset, tmp_path):
     merged = AutoModelForImageTextToText.from_pretrained(out)
     assert not any("lora" in name for name, _ in merged.named_parameters())
     assert batch_loss(out, dataset) < batch_loss(out / "untrained", dataset)
+
+
+def test_the_trained_model_marks_and_drives_with_its_datasets_rule(trained):
+    """The policy boxes the pedestrians the training images boxed: the dataset's min_visible."""
+    from policy.tiny import read_marker
+    from policy.vlm import VLMConfig, VLMPolicy
+
+    model_dir, _ = trained
+    assert read_marker(model_dir)["labeler"] == {"min_visible": 0.55, "max_marked": 3}
+    camera = {"K": [[16.0, 0, 16.0], [0, 16.0, 12.0], [0, 0, 1]], "width": 32, "height": 24,
+              "T_robot_camera": [[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 1.0], [0, 0, 0, 1]]}
+    peds = [{"id": i, "bbox": [4 + 10 * i, 6, 9 + 10 * i, 20], "visible_fraction": f, "position": [4.0 + i, 0.0],
+             "velocity": [0.0, 0.0]} for i, f in enumerate((0.9, 0.4))]
+    info = {"camera": camera, "pedestrians": peds, "dt": 0.2}
+    obs = {"image": np.full((24, 32, 3), 200, np.uint8), "goal": np.array([6.0, 0.0], np.float32),
+           "velocity": np.zeros(2, np.float32)}
+    stored = VLMPolicy(model_dir, VLMConfig(decision_period=1, max_new_tokens=2)).act(obs, info)
+    assert "One pedestrian is marked, in the red box." in stored.prompt
+    loose = VLMPolicy(model_dir, VLMConfig(decision_period=1, max_new_tokens=2, min_visible=0.3)).act(obs, info)
+    assert "2 pedestrians are marked" in loose.prompt
