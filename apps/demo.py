@@ -1,11 +1,13 @@
-"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (about 10
+"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (about 13
 minutes on 2 cores; --quick is the CI size).
 
     OUT/data/            a small simulated spatial VQA dataset, split train/test by episode
-    OUT/model/           the tiny VLM fine-tuned on it (reused when already trained on this data)
+    OUT/model/           the tiny VLM trained on it with `train`'s defaults (reused when already trained)
     OUT/spatial/         its answers to the test records and their keyword scores
-    OUT/eval/            closed-loop evaluation beside the oracle and straight baselines, report.md
-    OUT/recordings/      one VLM episode for Rerun
+    OUT/dagger/          closed-loop data aggregation (`autospatial-sim dagger`): the model drives,
+                         the oracle labels its states, retrain, evaluate on held-out seeds beside the
+                         oracle and straight; the control arm; curve.md / curve.png
+    OUT/recordings/      one episode of the final model for Rerun
     OUT/demo.md          where everything is, with the headline numbers
 
 Each stage skips what a previous run of the same plan in OUT already finished.
@@ -30,24 +32,28 @@ class DemoPlan:
     data_episodes: int
     label_every: int
     test_fraction: float
-    epochs: float
+    epochs: float | None              # None: train's default (5 for the tiny model)
     bench_records: int
-    eval_scenes: tuple[str, ...]
-    eval_episodes: int
+    eval_scenes: tuple[str, ...]      # DAgger visits and evaluates these
+    eval_episodes: int                # held-out seeds per scene
     time_limit: float | None          # seconds per episode (None: each scene's own)
     image_size: tuple[int, int] = (160, 120)  # training images: the tiny model reads them at 96 px
-    downsample_empty: int = 4         # keep one in 4 records with no marked pedestrian
+    downsample_empty: int | None = None       # None: train's default (4 for the tiny model)
+    dagger_iterations: int = 1
+    dagger_episodes: int = 3          # visited episodes per scene and iteration
+    dagger_epochs: float = 1.0        # retraining passes over the aggregated data
+    eval_seed: int = 1000             # held-out seeds: never used by generate or the visits
     seed: int = 0
 
 
-# the recipe that reaches a spatial score of about 0.79 in under 10 minutes on 2 cores
+# sized for about 13 minutes on 2 cores; `train` runs with its defaults
 FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walking_group", "frontal_approach",
                              "dense_crowd"),
-                data_episodes=11, label_every=2, test_fraction=0.1, epochs=5.0, bench_records=40,
-                eval_scenes=("crossing", "frontal_approach", "overtaking"), eval_episodes=3, time_limit=None)
+                data_episodes=8, label_every=2, test_fraction=0.1, epochs=None, bench_records=40,
+                eval_scenes=("crossing", "overtaking", "frontal_approach"), eval_episodes=3, time_limit=None)
 QUICK = DemoPlan(data_scenes=("crossing", "frontal_approach"), data_episodes=1, label_every=10, test_fraction=0.5,
                  epochs=1.0, bench_records=4, eval_scenes=("frontal_approach",), eval_episodes=1, time_limit=4.0,
-                 downsample_empty=1)
+                 downsample_empty=1, dagger_episodes=1, dagger_epochs=0.5)
 
 
 class Stages:
@@ -110,7 +116,7 @@ def train_model(out: Path, data: Path, plan: DemoPlan, retrain: bool) -> Path:
         return model
     shutil.rmtree(model, ignore_errors=True)
     summary = train(TrainOptions(data=str(data), model="tiny", out=str(model), epochs=plan.epochs, seed=plan.seed,
-                                 downsample_empty=plan.downsample_empty))
+                                 downsample_empty=plan.downsample_empty))  # None: train's own defaults
     print(f"      loss {summary['first_loss']:.3f} -> {summary['final_loss']:.3f} in {summary['steps']} steps")
     return model
 
@@ -127,26 +133,27 @@ def bench_model(out: Path, model: Path, data: Path, plan: DemoPlan) -> dict[str,
     return result
 
 
-def evaluate_policies(out: Path, model: Path, plan: DemoPlan, workers: int) -> dict[str, Any]:
-    from eval.aggregate import markdown_tables
-    from eval.runner import evaluate
+def run_aggregation(out: Path, model: Path, data: Path, plan: DemoPlan, workers: int, stages: Stages) -> Path:
+    """DAgger (apps.dagger) from the trained model; returns the final model's folder."""
+    from apps.dagger import DaggerPlan, run_dagger
 
-    data = evaluate([f"vlm:{model}", "oracle", "straight"], list(plan.eval_scenes), plan.eval_episodes,
-                    plan.seed, out / "eval", workers=workers, time_limit=plan.time_limit)
-    print(markdown_tables(data["aggregate"], metrics=("success", "collision", "min_distance_m",
-                                                      "space_compliance", "invalid_actions")))
-    return data
+    dagger = DaggerPlan(model=str(model), data=str(data), out=str(out / "dagger"), scenes=plan.eval_scenes,
+                        iterations=plan.dagger_iterations, episodes=plan.dagger_episodes, epochs=plan.dagger_epochs,
+                        eval_episodes=plan.eval_episodes, eval_seed=plan.eval_seed, seed=plan.seed,
+                        workers=workers, time_limit=plan.time_limit)
+    run_dagger(dagger, stages)
+    return out / "dagger" / f"iter{plan.dagger_iterations}" / "model"
 
 
 def record_one(out: Path, model: Path, plan: DemoPlan) -> Path:
-    """One VLM episode recorded for Rerun (the first evaluation scene and seed)."""
+    """One episode of the final model recorded for Rerun (the first evaluation scene, first held-out seed)."""
     import autospatial_sim
     from autospatial_common.files import partial_path
     from eval.recorder import record_episode
     from policy import make_policy
 
     scene = plan.eval_scenes[0]
-    path = out / "recordings" / f"vlm-{scene}-s{plan.seed}.rrd"
+    path = out / "recordings" / f"vlm-{scene}-s{plan.eval_seed}.rrd"
     if path.exists():
         print(f"      reusing {path}")
         return path
@@ -154,29 +161,33 @@ def record_one(out: Path, model: Path, plan: DemoPlan) -> Path:
     env = autospatial_sim.make_env(scene, **overrides)
     try:
         tmp = partial_path(path)
-        record_episode(env, make_policy(f"vlm:{model}"), tmp, plan.seed)
+        record_episode(env, make_policy(f"vlm:{model}"), tmp, plan.eval_seed)
         tmp.replace(path)
     finally:
         env.close()
     return path
 
 
-def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, Any], report: Path) -> Path:
-    from eval.results import load_metrics
-
-    groups = load_metrics(out / "eval")["aggregate"]
+def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, Any], plan: DemoPlan) -> Path:
+    curve = json.loads((out / "dagger" / "curve.json").read_text(encoding="utf-8"))
+    fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
     lines = ["# AutoSpatial-Sim demo", "",
              f"Spatial benchmark (tiny VLM, {spatial['records']} test records): overall "
              f"{spatial['overall']:.3f}, direction {spatial['direction']:.3f}, zone {spatial['zone']:.3f}, "
              f"distance {spatial['distance']:.3f}.", "",
-             "| policy | scene | success | collision | min distance (m) |", "|---|---|---|---|---|"]
-    for g in groups:
-        m = g["metrics"]
-        dist = m["min_distance_m"]["mean"]
-        lines.append(f"| {g['policy']} | {g['scene']} | {m['success']['mean']:.2f} | "
-                     f"{m['collision']['mean']:.2f} | {'-' if dist is None else f'{dist:.2f}'} |")
-    lines += ["", "Files:", "", *[f"- {name}: `{path}`" for name, path in paths.items()],
-              f"- report: `{report}`", ""]
+             f"Closed loop on held-out seeds ({plan.eval_episodes} per scene of {', '.join(plan.eval_scenes)}, "
+             "all scenes pooled):", "",
+             "| run | training steps | success | collision | min distance (m) |", "|---|---|---|---|---|"]
+    names = {"iter0": "VLM as trained", "control": "VLM, same steps as more epochs (control)"}
+    for row in curve["rows"]:
+        name = names.get(row["run"], f"VLM after DAgger iteration {row['run'][4:]}")
+        lines.append(f"| {name} | {row['steps']} | {fmt(row['success'])} | {fmt(row['collision'])} | "
+                     f"{fmt(row['min_distance_m'])} |")
+    for name, ref in curve["reference"].items():
+        lines.append(f"| {name} | - | {fmt(ref['success'])} | {fmt(ref['collision'])} | "
+                     f"{fmt(ref['min_distance_m'])} |")
+    lines += ["", "![learning curve](dagger/curve.png)", "", "Files:", "",
+              *[f"- {name}: `{path}`" for name, path in paths.items()], ""]
     summary = out / "demo.md"
     summary.write_text("\n".join(lines), encoding="utf-8")
     return summary
@@ -185,28 +196,27 @@ def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, Any], re
 def run_demo(out: str | Path = "runs/demo", quick: bool = False, workers: int = 2,
              retrain: bool = False) -> dict[str, Path]:
     """Run every stage; returns the paths of what it wrote."""
-    from eval.report import write_report
-
     out = Path(out)
     plan = QUICK if quick else FULL
     _check_plan(out, plan)
-    stages = Stages(6)
+    stages = Stages(3 + 1 + 3 * plan.dagger_iterations + 1 + 1)
     data = stages.run("generating the spatial VQA dataset", lambda: make_dataset(out, plan, workers))
     model = stages.run("training the tiny VLM", lambda: train_model(out, data, plan, retrain))
     spatial = stages.run("spatial benchmark (keyword score)", lambda: bench_model(out, model, data, plan))
-    stages.run("closed-loop evaluation: tiny VLM, oracle, straight",
-               lambda: evaluate_policies(out, model, plan, workers))
-    recording = stages.run("recording one VLM episode for Rerun", lambda: record_one(out, model, plan))
-    report = stages.run("writing the report", lambda: write_report(out / "eval"))
-    paths = {"dataset": data, "model": model, "spatial scores": out / "spatial" / "scores.json",
-             "evaluation": out / "eval" / "metrics.json", "recording": recording}
-    summary = write_summary(out, paths, spatial, report)
+    final = run_aggregation(out, model, data, plan, workers, stages)
+    recording = stages.run("recording one episode of the final model for Rerun",
+                           lambda: record_one(out, final, plan))
+    dagger = out / "dagger"
+    last_eval = dagger / f"iter{plan.dagger_iterations}" / "eval"
+    paths = {"dataset": data, "model": model, "final model": final, "spatial scores": out / "spatial" / "scores.json",
+             "evaluation": last_eval / "metrics.json", "report": last_eval / "report.md",
+             "learning curve": dagger / "curve.md", "recording": recording}
+    summary = write_summary(out, paths, spatial, plan)
     print("\nEverything is in", out)
-    for name, path in {**paths, "report": report, "summary": summary}.items():
+    for name, path in {**paths, "summary": summary}.items():
         print(f"  {name:<15} {path}")
     print(f"  replay with:    autospatial-sim replay {recording}")
-    return {**paths, "report": report, "summary": summary}
-
+    return {**paths, "summary": summary}
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from autospatial_common.args import positive_int

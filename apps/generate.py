@@ -40,10 +40,11 @@ class EpisodeTask:
     labeler: dict[str, Any]
     policy: str
     max_steps: int | None
+    prefix: str = ""      # names the episodes of another source of states, e.g. "dagger1-"
 
     @property
     def name(self) -> str:
-        return f"{self.scene}-s{self.dataset_seed}-e{self.index}"
+        return f"{self.prefix}{self.scene}-s{self.dataset_seed}-e{self.index}"
 
 
 def episode_seed(seed: int, scene: str, index: int) -> int:
@@ -72,21 +73,28 @@ class LabelFrames(RolloutHook):
 
 
 def run_episode(task: EpisodeTask) -> tuple[list, dict[str, Any]]:
-    """One episode: simulate, label every ``task.every`` steps, write its images; returns its
-    records (in frame order) and its manifest entry."""
+    """One episode driven by ``task.policy`` (see :func:`label_episode`)."""
+    from policy import make_policy
+
+    return label_episode(task, make_policy(task.policy))
+
+
+def label_episode(task: EpisodeTask, policy: Any) -> tuple[list, dict[str, Any]]:
+    """One episode of ``policy``: simulate, label every ``task.every`` steps with the action and
+    reason in the policy's output, write its images; returns its records (in frame order) and its
+    manifest entry."""
     from autospatial_sim import make_env
     from autospatial_sim.camera import CameraConfig
     from autospatial_sim.rollout import rollout
     from labeler.config import LabelerConfig
     from labeler.model import SequenceData
     from labeler.pipeline import RunReport, records_of_sequence
-    from policy import make_policy
 
     camera = CameraConfig(width=task.image_size[0], height=task.image_size[1]) if task.image_size else True
     env = make_env(task.scene, camera=camera)
     frames = LabelFrames(task.every)
     try:
-        result = rollout(env, make_policy(task.policy), task.env_seed, [frames], max_steps=task.max_steps)
+        result = rollout(env, policy, task.env_seed, [frames], max_steps=task.max_steps)
     finally:
         env.close()
     sequence = SequenceData(task.name, "simulator", frames.frames)

@@ -8,6 +8,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import math
+from collections.abc import Callable
+from typing import Any
 
 
 def _number(text: str, kind: type) -> float | int:
@@ -20,46 +22,24 @@ def _number(text: str, kind: type) -> float | int:
     return value
 
 
-def positive_int(text: str) -> int:
-    value = _number(text, int)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
+def _checked(name: str, kind: type, ok: Callable[[Any], bool], rule: str) -> Callable[[str], Any]:
+    """An argparse type: a ``kind`` number for which ``ok`` holds, else an error saying ``rule``."""
+    def check(text: str):
+        value = _number(text, kind)
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"must be {rule}, got {value}")
+        return value
+
+    check.__name__ = name
+    return check
 
 
-def non_negative_int(text: str) -> int:
-    value = _number(text, int)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    value = _number(text, float)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
-    return value
-
-
-def fraction(text: str) -> float:
-    value = _number(text, float)
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {value}")
-    return value
-
-
-def percent(text: str) -> int:
-    value = _number(text, int)
-    if not 1 <= value <= 100:
-        raise argparse.ArgumentTypeError(f"must be in [1, 100], got {value}")
-    return value
-
-
-def field_of_view(text: str) -> float:
-    value = _number(text, float)
-    if not 10.0 <= value <= 170.0:
-        raise argparse.ArgumentTypeError(f"must be in [10, 170] degrees, got {value}")
-    return value
+positive_int = _checked("positive_int", int, lambda v: v >= 1, ">= 1")
+non_negative_int = _checked("non_negative_int", int, lambda v: v >= 0, ">= 0")
+positive_float = _checked("positive_float", float, lambda v: v > 0, "> 0")
+fraction = _checked("fraction", float, lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
+percent = _checked("percent", int, lambda v: 1 <= v <= 100, "in [1, 100]")
+field_of_view = _checked("field_of_view", float, lambda v: 10.0 <= v <= 170.0, "in [10, 170] degrees")
 
 
 def csv_list(text: str) -> list[str]:

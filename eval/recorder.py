@@ -407,6 +407,10 @@ def _answer_markdown(output: Any) -> str:
         f"**Invalid:** {'yes (unparseable answer, stop used)' if output.invalid else 'no'}",
         f"**Decision time:** {float(output.decision_time_s):.2f} s",
     ]
+    reason = getattr(output, "reason", None)
+    if reason:  # the planner's own why (oracle): what constrained the action, and how
+        target = reason.get("kind") if reason.get("id") is None else f"{reason.get('kind')} #{reason.get('id')}"
+        lines.append(f"**Reason:** {target}" + (f", {reason['relation']}" if reason.get("relation") else ""))
     for name, text in (output.parts or {}).items():
         lines += ["", f"### {name.replace('_', ' ').capitalize()}", str(text)]
     fence = "~~~~"  # tildes: the answer may itself contain ``` fences

@@ -64,8 +64,10 @@ def automatic_round2(lf: LabelledFrame, action: str) -> Round2:
     """Round 2 from ground truth: the groups of the marked pedestrians, the given action, and an
     explanation from the planner's reason where the frame has one (else the riskiest pedestrian)."""
     reason = lf.frame.reason
-    explanation = (vqa.reason_explanation(reason, lf.pedestrians, action, lf.in_view_ids) if reason is not None
-                   else vqa.automatic_explanation(lf.pedestrians, action))
+    if reason is not None:
+        explanation = vqa.reason_explanation(reason, lf.pedestrians, action, lf.in_view_ids, lf.goal)
+    else:
+        explanation = vqa.automatic_explanation(lf.pedestrians, action)
     return Round2(vqa.groups_sentence(lf.pedestrians), action, explanation, "automatic")
 
 
@@ -173,7 +175,8 @@ def count_labels(labels: Iterable[dict[str, Any]]) -> dict[str, Any]:
         counts[aspect] = {code: c.get(code, 0) for code in codes}
     counts["action"] = dict(sorted(Counter(e["action"] for e in labels if e.get("action")).items()))
     if any("split" in e for e in labels):
-        counts["split"] = dict(sorted(Counter(e.get("split") for e in labels).items()))
+        # records without a split count as null (a merge of a split and an unsplit folder)
+        counts["split"] = dict(sorted(Counter(e.get("split") for e in labels).items(), key=lambda kv: str(kv[0])))
     return counts
 
 

@@ -78,22 +78,53 @@ def split(records: list[Record], test_fraction: float = 0.1, seed: int = 0) -> t
 
 def write_subset(source: Path, out: Path, records: list[Record], manifest: dict[str, Any], operation: dict[str, Any]) -> dict[str, Any]:
     """A dataset folder with some records of ``source`` (images hard-linked, else copied)."""
-    if Path(out).resolve() == Path(source).resolve():
+    return _write_from([(Path(source), records)], Path(out), manifest, {**operation, "from": str(source)})
+
+
+def _write_from(parts: list[tuple[Path, list[Record]]], out: Path, manifest: dict[str, Any],
+                operation: dict[str, Any]) -> dict[str, Any]:
+    """A dataset folder of records taken from source folders (their images hard-linked, else copied),
+    with ``manifest``'s fields and ``operation`` appended to its derivation history."""
+    if any(Path(out).resolve() == source.resolve() for source, _ in parts):
         raise ValueError(f"{out}: the output folder must differ from the input folder")
-    out = prepare_out_dir(out, images=any(r.label.get("image") for r in records) or (source / "images").is_dir())
-    for r in records:
-        rel = r.label.get("image")
-        if rel:
-            src, dst = source / rel, out / rel
-            if not src.is_file():
-                raise ValueError(f"{src}: image of record {r.id} missing")
-            try:
-                os.link(src, dst)
-            except OSError:
-                shutil.copyfile(src, dst)
+    with_images = any(r.label.get("image") for _, records in parts for r in records)
+    out = prepare_out_dir(out, images=with_images or any((source / "images").is_dir() for source, _ in parts))
+    for source, records in parts:
+        for r in records:
+            rel = r.label.get("image")
+            if rel:
+                src, dst = source / rel, out / rel
+                if not src.is_file():
+                    raise ValueError(f"{src}: image of record {r.id} missing")
+                try:
+                    os.link(src, dst)
+                except OSError:
+                    shutil.copyfile(src, dst)
     base = {k: v for k, v in manifest.items() if k not in ("format", "program", "version", "counts", "vocabulary")}
-    history = list(base.pop("derived", [])) + [{**operation, "from": str(source)}]
-    return write_files(out, records, {**base, "derived": history})
+    history = list(base.pop("derived", [])) + [operation]
+    return write_files(out, [r for _, records in parts for r in records], {**base, "derived": history})
+
+
+def merge_folders(sources: list[tuple[str | Path, dict[str, Any]]], out: str | Path,
+                  operation: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One dataset folder with the records of every source, in order; ``sources`` pairs each folder
+    with the fields to set in its records' labels (e.g. ``{"split": "train", "dagger_iteration": 1}``).
+    Record ids must be unique across the sources. The manifest is the first source's, with the merge
+    (and every source's record count) in its derivation history."""
+    parts, seen = [], set()
+    manifest: dict[str, Any] = {}
+    for folder, tags in sources:
+        records, found = load_dataset(folder)
+        manifest = manifest or found
+        clash = seen & {r.id for r in records}
+        if clash:
+            raise ValueError(f"{folder}: record id {sorted(clash)[0]!r} is already in an earlier source")
+        seen |= {r.id for r in records}
+        parts.append((Path(folder), [Record(r.llava, {**r.label, **tags}) for r in records]))
+    history = {"operation": "merge", **(operation or {}),
+               "from": [{"folder": str(folder), "records": len(records), "tags": tags}
+                        for (folder, tags), (_, records) in zip(sources, parts)]}
+    return _write_from(parts, Path(out), manifest, history)
 
 
 def balance_folder(folder: str | Path, out: str | Path, seed: int = 0, cap: int | None = None) -> dict[str, Any]:

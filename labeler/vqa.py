@@ -2,7 +2,7 @@
 
 Answers are regular on purpose, so a small model can learn them and a parser can read them back:
 one line per section (``Perception:``, ``Prediction:``, ``Interaction:``, ``Reasoning:``; round 2:
-``Groups:``, ``Final action:``, ``Explanation:``), one sentence per marked pedestrian in colour
+``Groups:``, ``Explanation:``, ``Final action:``), one sentence per marked pedestrian in colour
 order, facts in a fixed order (colour, zone, distance, direction), the SPEC phrases verbatim.
 Wording varies over a few templates, chosen per record by a seeded ``random.Random``.
 """
@@ -185,11 +185,15 @@ def groups_sentence(labels: Sequence[PedestrianLabel]) -> str:
     return text
 
 
+def goal_place(goal: Mapping[str, Any]) -> str:
+    """Where the goal is, in words: its zone, or "behind the robot" / "out of view on the left"."""
+    return vocab.phrase("zone", goal["zone"]) if goal["where"] == "in_view" else _GOAL_PLACE_PHRASES[goal["where"]]
+
+
 def goal_sentence(goal: Mapping[str, Any]) -> str:
     """The goal of ``grounding.ground_goal`` in words, e.g. "The robot's goal is slightly to the
     left at a far distance." (or "behind the robot", "out of view on the left" without a zone)."""
-    where = (vocab.phrase("zone", goal["zone"]) if goal["where"] == "in_view"
-             else _GOAL_PLACE_PHRASES[goal["where"]])
+    where = goal_place(goal)
     return f"The robot's goal is {where} at a {vocab.phrase('distance_bin', goal['distance_bin'])} distance."
 
 
@@ -203,7 +207,10 @@ def round2_question(rng: random.Random | None = None, goal: Mapping[str, Any] | 
 
 
 def round2_answer(groups: str, final_action: str, explanation: str) -> str:
-    return f"Groups: {groups}\nFinal action: {final_action}\nExplanation: {explanation}"
+    """Groups, then the explanation, then the final action: the reason is written before the
+    decision it leads to, so a model that generates the answer decides after it has named what
+    constrains the robot (a chain of thought), not before."""
+    return f"Groups: {groups}\nExplanation: {explanation}\nFinal action: {final_action}"
 
 
 def automatic_explanation(labels: Sequence[PedestrianLabel], action: str) -> str:
@@ -215,13 +222,15 @@ def automatic_explanation(labels: Sequence[PedestrianLabel], action: str) -> str
 
 
 def reason_explanation(reason: Mapping[str, Any], labels: Sequence[PedestrianLabel], action: str,
-                       in_view_ids: Collection[int] = ()) -> str:
+                       in_view_ids: Collection[int] = (), goal: Mapping[str, Any] | None = None) -> str:
     """The explanation from the planner's own reason (``Frame.reason``): the obstacle it avoided and
     how. A marked pedestrian is named by its box (with its zone and distance); one that is not marked
-    is named only generally, in view (``in_view_ids``) or not, never by another's colour."""
+    is named only generally, in view (``in_view_ids``) or not, never by another's colour. With a
+    clear way the action heads for the goal, so the explanation says where the goal is (``goal``)."""
     kind = reason.get("kind")
     if kind == "clear":
-        return f"The way to the goal is clear, so the robot chooses to {action}."
+        where = f" and the goal is {goal_place(goal)}" if goal is not None else ""
+        return f"The way to the goal is clear{where}, so the robot chooses to {action}."
     relation = reason.get("relation")
     if kind not in ("pedestrian", "wall") or relation not in _RELATION_PHRASES:
         raise ValueError(f"unknown planner reason {dict(reason)!r}")

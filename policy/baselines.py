@@ -28,6 +28,28 @@ def goal_heading(goal: np.ndarray, slight_deg: float = 10.0, full_deg: float = 3
     return f"slightly_{side}" if abs(bearing) < full_deg else side
 
 
+_ZONE_HEADING = {"left": "left", "slightly_left": "slightly_left", "front": "straight",
+                 "slightly_right": "slightly_right", "right": "right"}
+
+
+def seek_heading(goal: np.ndarray, camera: Mapping[str, Any] | None = None) -> str:
+    """The heading that points at a robot-frame goal, by the zone the dataset's goal sentence gives
+    it when the frame has a camera (``info["camera"]``): "slightly to the left" -> slightly_left,
+    out of view on the left -> left, behind -> the nearer side. So the expert's goal-seeking action
+    is exactly what the round-2 question says of the goal. Without a camera: by bearing."""
+    if not camera:
+        return goal_heading(goal)
+    from labeler.grounding import ground_goal
+    from labeler.model import Camera
+
+    place = ground_goal(np.asarray(goal, dtype=float), Camera.from_info(camera))
+    if place["where"] == "in_view":
+        return _ZONE_HEADING[place["zone"]]
+    if place["where"] == "behind":
+        return "left" if goal[1] > 0 else "right"
+    return "left" if place["where"] == "out_of_view_left" else "right"
+
+
 class StraightPolicy(Policy):
     """Heads for the goal and ignores everyone: normal speed, slow within ``slow_radius`` of the goal."""
 
@@ -56,20 +78,33 @@ class PlannerConfig:
     w_progress: float = 1.0
     w_heading: float = 0.3  # end heading away from the goal (per rad)
     w_switch: float = 0.05  # hysteresis against chattering between near-equal actions
+    # A social convention, for the choice only: each heading step left of the goal-seeking heading
+    # costs this much, so of two near-equal swerves the robot passes on the right (right-hand
+    # traffic). It also makes the expert's choices consistent enough for a model to learn them.
+    w_keep_right: float = 0.1
+    # Farther than this from the goal, a goal-seeking action (seek_heading at normal speed) whose
+    # rollout comes near no one is taken as it is: with a clear way the robot heads for the goal,
+    # as the explanation says, rather than whatever the end-heading term prefers.
+    seek_when_clear_m: float = 1.5
     discount: float = 0.9  # per second: near-term risk counts more
     # Only the reason, never the choice: a pedestrian moving sideways at least this fast (m/s),
     # towards the side opposite to the robot's swerve, is passed behind.
     crossing_speed: float = 0.3
 
 
+_HEADING_INDEX = np.array([HEADINGS.index(a.heading) for a in ALL_ACTIONS])  # 0 = left ... 4 = right
+
+
 class OraclePolicy(Policy):
     """Rolls each of the 15 actions forward against constant-velocity pedestrians and the walls.
 
-    Picks the action of least cost = collision + proximity (surface distances) - progress to the
-    goal + small heading and switching terms. Reads the ground truth in ``info``.
+    The goal-seeking action is ``seek_heading`` (the goal's zone in the frame's camera, as the
+    round-2 question states it) at normal speed. When its rollout comes near no pedestrian or wall
+    (and the goal is farther than ``seek_when_clear_m``) it is taken. Otherwise the planner picks
+    the action of least cost = collision + proximity (surface distances) - progress to the goal +
+    small heading, switching and keep-right terms. Reads the ground truth in ``info``.
 
-    Each decision also says why (``Decision.reason``), from the planner's own costs. The
-    goal-seeking action is ``goal_heading`` at normal speed. The constraining obstacle is the
+    Each decision also says why (``Decision.reason``), from the planner's own costs. The constraining obstacle is the
     pedestrian or wall with the largest share of the collision + proximity cost of the
     goal-seeking rollout; if that rollout has none, the one of the chosen rollout (the robot
     keeps its distance from it); if neither has any, the way is clear. The relation compares the
@@ -97,11 +132,17 @@ class OraclePolicy(Policy):
         truth = frame_truth(observation, info)
         tolerance = float(info.get("robot", {}).get("goal_tolerance", 0.5))
         costs, obstacle_risk = self._costs(truth, tolerance)
-        if self._last is not None:
-            costs = costs + self.planner.w_switch * np.array([a != self._last for a in ALL_ACTIONS], dtype=float)
-        action = ALL_ACTIONS[int(np.argmin(costs))]
+        seek = Action(seek_heading(truth.goal, info.get("camera")), "normal")
+        seek_risk = obstacle_risk[ALL_ACTIONS.index(seek)]
+        if np.linalg.norm(truth.goal) > self.planner.seek_when_clear_m and not (seek_risk.size and seek_risk.max() > 0):
+            action = seek
+        else:
+            if self._last is not None:
+                costs = costs + self.planner.w_switch * np.array([a != self._last for a in ALL_ACTIONS], dtype=float)
+            costs = costs + self.planner.w_keep_right * np.maximum(0, HEADINGS.index(seek.heading) - _HEADING_INDEX)
+            action = ALL_ACTIONS[int(np.argmin(costs))]
         self._last = action
-        return baseline_decision(action, reason=self._reason(truth, obstacle_risk, action))
+        return baseline_decision(action, reason=self._reason(truth, obstacle_risk, action, seek))
 
     def action_costs(self, truth: FrameTruth, goal_tolerance: float = 0.5) -> np.ndarray:
         """Cost of each action of ``ALL_ACTIONS`` (same order)."""
@@ -134,9 +175,8 @@ class OraclePolicy(Policy):
         proximity = p.w_proximity * (weights * np.maximum(0.0, p.comfort_m - clearance) ** 2).sum(-1) * p.step_s
         return collision + proximity
 
-    def _reason(self, truth: FrameTruth, obstacle_risk: np.ndarray, chosen: Action) -> dict[str, Any]:
-        """Why ``chosen`` was picked (the rule of the class docstring)."""
-        seek = Action(goal_heading(truth.goal), "normal")
+    def _reason(self, truth: FrameTruth, obstacle_risk: np.ndarray, chosen: Action, seek: Action) -> dict[str, Any]:
+        """Why ``chosen`` was picked (the rule of the class docstring); ``seek``: the goal-seeking action."""
         n_peds = len(truth.ped_positions)
         for rollout in (seek, chosen):
             risk = obstacle_risk[ALL_ACTIONS.index(rollout)]

@@ -21,7 +21,7 @@ def _train(args: argparse.Namespace) -> int:
         data=args.data, model=args.model, out=args.out, epochs=args.epochs, lr=args.lr,
         batch_size=args.batch_size, grad_accum=args.grad_accum, lora=args.lora, lora_r=args.lora_r,
         lora_alpha=args.lora_alpha, manual=args.manual, downsample=args.downsample,
-        downsample_empty=args.downsample_empty,
+        downsample_empty=args.downsample_empty, repeat_avoiding=args.repeat_avoiding,
         auto_round2=not args.no_auto_round2, system_prompt=args.system_prompt, max_length=args.max_length,
         save_every=args.save_every, seed=args.seed, device=args.device, resume=args.resume,
         stop_after=args.stop_after, tiny_config=tiny_config,
@@ -58,7 +58,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, help="dataset folder (llava.json, labels.jsonl, images/, manifest.json)")
     p.add_argument("--model", default="tiny", help="'tiny' or a local Hugging Face checkpoint folder")
     p.add_argument("--out", required=True, help="folder for the trained model (and its checkpoints)")
-    p.add_argument("--epochs", type=positive_float, default=3.0, help="passes over the data (fractions allowed)")
+    p.add_argument("--epochs", type=positive_float, default=None,
+                   help="passes over the data, fractions allowed (default: 5 tiny, 3 checkpoints)")
     p.add_argument("--lr", type=positive_float, default=None, help="learning rate (default: 2e-3 tiny, 2e-5 LoRA)")
     p.add_argument("--batch-size", type=positive_int, default=None, help="records per micro-batch (default: 8)")
     p.add_argument("--grad-accum", type=positive_int, default=None,
@@ -71,8 +72,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="use at most N manual round-2 annotations (the others keep round 1 only; default: all)")
     p.add_argument("--downsample", type=positive_int, default=1,
                    help="keep one in D of the records without a manual round 2 (the paper's Dy)")
-    p.add_argument("--downsample-empty", type=positive_int, default=1,
-                   help="of those, keep one in E of the records without any marked pedestrian")
+    p.add_argument("--downsample-empty", type=positive_int, default=None,
+                   help="of those, keep one in E of the records without any marked pedestrian "
+                        "(default: 4 tiny, 1 checkpoints)")
+    p.add_argument("--repeat-avoiding", type=positive_int, default=None,
+                   help="use records where the expert swerves, slows or yields for someone N times per epoch "
+                        "(default: 3 tiny, 1 checkpoints)")
     p.add_argument("--no-auto-round2", action="store_true", help="drop the simulator's automatic round-2 turns")
     p.add_argument("--system-prompt", action=argparse.BooleanOptionalAction, default=None,
                    help="train with the grounding system prompt (default: on for checkpoints, off for tiny)")

@@ -28,6 +28,8 @@ from typing import Any
 TINY = "tiny"
 PAPER_LR, PAPER_BATCH, PAPER_ACCUM = 2e-5, 8, 4
 TINY_LR, TINY_BATCH, TINY_ACCUM = 2e-3, 8, 1
+PAPER_EPOCHS, TINY_EPOCHS, TINY_DOWNSAMPLE_EMPTY, TINY_REPEAT_AVOIDING = 3.0, 5.0, 4, 3
+AVOIDING = frozenset({"yield", "pass_behind", "pass_left", "pass_right", "slow_down"})
 LORA_TARGETS = r".*language_model.*\.(q_proj|k_proj|v_proj|o_proj|gate_proj|up_proj|down_proj)$"
 
 
@@ -38,7 +40,7 @@ class TrainOptions:
     data: str
     model: str
     out: str
-    epochs: float = 3.0
+    epochs: float | None = None  # None: 5 for tiny (it learns from scratch), 3 for a checkpoint
     lr: float | None = None  # None: 2e-5 (LoRA / real checkpoint), 2e-3 (tiny)
     # The vision tower (when trained) learns at lr * this: None = 1 for tiny (it learns from scratch),
     # 0.2 for a pretrained checkpoint (LLaVA-OneVision's 2e-6 vs 1e-5).
@@ -51,7 +53,14 @@ class TrainOptions:
     lora_dropout: float = 0.05
     manual: int | None = None  # manual round-2 annotations used (None: all)
     downsample: int = 1  # keep one in D of the records without a (used) manual round 2
-    downsample_empty: int = 1  # and one in E of those without any marked pedestrian (no spatial facts to learn)
+    # and one in E of those without any marked pedestrian (no spatial facts to learn). None: 4 for
+    # tiny, whose small budget is better spent on records with pedestrians; 1 (all) for a checkpoint
+    downsample_empty: int | None = None
+    # Records where the expert turns off the goal-seeking course or slows for someone (their
+    # automatic round 2's reason relation is yield, pass_behind, pass_left, pass_right or slow_down)
+    # are used this many times per epoch: they are the minority that teaches avoidance.
+    # None: 3 for tiny, 1 for a checkpoint.
+    repeat_avoiding: int | None = None
     auto_round2: bool = True
     # Train with the grounding system prompt (the policy then uses it too). None: yes for real
     # checkpoints; no for tiny, which learns from scratch (a constant prefix would cost ~35% of its compute).
@@ -73,6 +82,9 @@ class TrainOptions:
         tiny = self.model == TINY
         lora = (not tiny) if self.lora is None else self.lora
         out = TrainOptions(**{**asdict(self), "lora": lora,
+                              "epochs": self.epochs or (TINY_EPOCHS if tiny else PAPER_EPOCHS),
+                              "downsample_empty": self.downsample_empty or (TINY_DOWNSAMPLE_EMPTY if tiny else 1),
+                              "repeat_avoiding": self.repeat_avoiding or (TINY_REPEAT_AVOIDING if tiny else 1),
                               "system_prompt": (not tiny) if self.system_prompt is None else self.system_prompt,
                               "vision_lr_scale": self.vision_lr_scale or (1.0 if tiny else 0.2),
                               "lr": self.lr or (TINY_LR if tiny and not lora else PAPER_LR),
@@ -80,7 +92,7 @@ class TrainOptions:
                               "grad_accum": self.grad_accum or (TINY_ACCUM if tiny else PAPER_ACCUM)})
         checks = {"epochs": out.epochs > 0, "lr": out.lr > 0, "batch_size": out.batch_size >= 1,
                   "grad_accum": out.grad_accum >= 1, "downsample": out.downsample >= 1,
-                  "downsample_empty": out.downsample_empty >= 1,
+                  "downsample_empty": out.downsample_empty >= 1, "repeat_avoiding": out.repeat_avoiding >= 1,
                   "save_every": out.save_every >= 1, "manual": out.manual is None or out.manual >= 0,
                   "max_length": out.max_length is None or out.max_length > 0,
                   "stop_after": out.stop_after is None or out.stop_after >= 1}
@@ -130,10 +142,15 @@ def select_records(records: list[Any], options: TrainOptions) -> tuple[list[dict
         empty = {r.id for r in train if not r.label.get("pedestrians")}
         others = [o for o in others if o["id"] not in empty or rng.randrange(options.downsample_empty) == 0]
     chosen = [r.llava for r in keep_manual] + others
+    if options.repeat_avoiding > 1:
+        avoiding = {r.id for r in train if r.label.get("round2") == "automatic"
+                    and (r.label.get("reason") or {}).get("relation") in AVOIDING}
+        chosen += [c for c in chosen if c["id"] in avoiding and len(c["conversations"]) > 2] * (options.repeat_avoiding - 1)
     chosen.sort(key=lambda item: item["id"])
     counts = {"records": len(records), "train_split": len(train), "manual_used": len(keep_manual),
               "manual_available": len(manual), "other_used": len(others), "used": len(chosen),
-              "with_round2": sum(1 for c in chosen if len(c["conversations"]) > 2)}
+              "with_round2": sum(1 for c in chosen if len(c["conversations"]) > 2),
+              "repeated_avoiding": len(chosen) - len(keep_manual) - len(others)}
     return chosen, counts
 
 

@@ -5,15 +5,16 @@ import pytest
 from rerun.chunk import RrdReader
 
 from apps.demo import QUICK, run_demo
-from eval.spatial import score_predictions
 from eval.results import EvaluationError, load_metrics
+from eval.spatial import score_predictions
+from labeler.dataset import load_dataset
 
 
 def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     out = tmp_path / "demo"
     paths = run_demo(out, quick=True, workers=1)
     printed = capsys.readouterr().out
-    assert "[6/6] writing the report" in printed and "replay with:    autospatial-sim replay" in printed
+    assert "[9/9] recording one episode of the final model" in printed and "replay with:    autospatial-sim replay" in printed
 
     manifest = json.loads((paths["dataset"] / "manifest.json").read_text())
     assert manifest["counts"]["records"] > 0 and set(manifest["counts"]["split"]) == {"train", "test"}
@@ -23,26 +24,39 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     assert scores["records"] == QUICK.bench_records
     assert len((out / "spatial" / "predictions.jsonl").read_text().splitlines()) == QUICK.bench_records
     # the stored scores are those of the saved answers against the dataset's labels
-    again = score_predictions(paths["dataset"] / "labels.jsonl", out / "spatial" / "predictions.jsonl", split="test",
-                              skip_missing=True)
-    assert again["overall"] == scores["overall"] and again["items"] == scores["items"]
+    rescored = score_predictions(paths["dataset"] / "labels.jsonl", out / "spatial" / "predictions.jsonl",
+                                 split="test", skip_missing=True)
+    assert rescored["overall"] == scores["overall"] and rescored["items"] == scores["items"]
 
-    data = load_metrics(out / "eval")
+    final_eval = out / "dagger" / "iter1" / "eval"
+    data = load_metrics(final_eval)
     assert [g["policy"] for g in data["aggregate"]] == ["vlm-model", "oracle", "straight"]
     vlm = [r for r in data["episodes"] if r["policy"] == "vlm-model"]
     assert vlm and all(r["metrics"]["decisions"] > 0 for r in vlm)
-    assert (out / "eval" / "report.md").exists() and "vlm-model" in paths["summary"].read_text()
+    assert (final_eval / "report.md").exists() and "DAgger iteration 1" in paths["summary"].read_text()
+    # DAgger: the model's own states, labelled by the oracle, joined the data it retrains on
+    curve = json.loads((out / "dagger" / "curve.json").read_text())
+    assert [r["run"] for r in curve["rows"]] == ["iter0", "iter1", "control"]
+    assert curve["rows"][1]["steps"] > curve["rows"][0]["steps"]
+    assert (out / "dagger" / "curve.png").stat().st_size > 0
+    visited, _ = load_dataset(out / "dagger" / "iter1" / "visited")
+    aggregated, _ = load_dataset(out / "dagger" / "iter1" / "data")
+    assert visited and all(r.id.startswith("dagger1-frontal_approach") for r in visited)
+    tagged = [r for r in aggregated if r.label.get("dagger_iteration") == 1]
+    assert [r.id for r in tagged] == [r.id for r in visited] and all(r.label["split"] == "train" for r in tagged)
+    assert all("goal" in r.llava["conversations"][2]["value"] for r in visited)
     steps = {s for chunk in RrdReader(paths["recording"]).stream()
              for batch in [chunk.to_record_batch()] if "step" in batch.schema.names
              for s in batch.column("step").to_pylist() if s is not None}
     assert steps and min(steps) == 0
 
     model_mtime = (paths["model"] / "model.safetensors").stat().st_mtime_ns
-    trajectories = {p.name: p.read_bytes() for p in (out / "eval" / "trajectories").iterdir()}
+    trajectories = {p.name: p.read_bytes() for p in (final_eval / "trajectories").iterdir()}
     run_demo(out, quick=True, workers=1)
     again = capsys.readouterr().out
     assert f"reusing {paths['dataset']}" in again and f"reusing {paths['model']}" in again
     assert (paths["model"] / "model.safetensors").stat().st_mtime_ns == model_mtime
-    assert {p.name: p.read_bytes() for p in (out / "eval" / "trajectories").iterdir()} == trajectories
+    assert {p.name: p.read_bytes() for p in (final_eval / "trajectories").iterdir()} == trajectories
+    assert "reusing" in again.split("iteration 1: the model drives")[1].split("\n")[1]
     with pytest.raises(EvaluationError, match="other settings"):
         run_demo(out, quick=False, workers=1)

@@ -83,7 +83,7 @@ def test_round2_states_the_goal_and_explains_with_the_oracles_reason(one_worker,
         question, answer = r.llava["conversations"][2]["value"], r.llava["conversations"][3]["value"]
         assert question.split(" The robot's goal")[0] in vqa.ROUND2_QUESTIONS
         assert question.endswith(" " + vqa.goal_sentence(goal))
-        explanation = answer.split("Explanation: ")[1]
+        explanation = answer.split("Explanation: ")[1].split("\nFinal action: ")[0]
         assert explanation.endswith(f"chooses to {r.label['action']}.")
         if reason["kind"] == "clear":
             assert explanation.startswith("The way to the goal is clear")

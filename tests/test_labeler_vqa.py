@@ -122,7 +122,7 @@ def test_automatic_round2_from_ground_truth(tmp_path):
     for r in records:
         assert r.label["round2"] == "automatic"
         answer = r.llava["conversations"][3]["value"]
-        assert f"Final action: {r.label['action']}\n" in answer
+        assert answer.endswith(f"\nFinal action: {r.label['action']}")  # decided after the explanation
         groups_line = answer.splitlines()[0]
         groups = {}
         for p in r.label["pedestrians"]:
@@ -148,8 +148,8 @@ def test_manual_round2_annotations_override_and_are_counted(tmp_path):
     assert [r.id for r in manual] == ["sim-s0-e1-f0009"]
     assert manual[0].label["action"] == "stop"
     assert manual[0].llava["conversations"][3]["value"] == (
-        "Groups: The pedestrians in the red and blue boxes form a group.\nFinal action: stop\n"
-        "Explanation: Two people block the way.")
+        "Groups: The pedestrians in the red and blue boxes form a group.\nExplanation: Two people block the way.\n"
+        "Final action: stop")
     assert manifest["annotations"] == {"used": 1, "unmatched": 1, "unmatched_ids": ["nope-f0001"]}
 
 
@@ -265,7 +265,7 @@ def test_records_explain_with_the_frames_reason(tmp_path):
     records, _ = load_dataset(tmp_path / "ds")
     named = 0
     for r, lf in zip(records, labelled):
-        explanation = r.llava["conversations"][3]["value"].split("Explanation: ")[1]
+        explanation = r.llava["conversations"][3]["value"].split("Explanation: ")[1].split("\nFinal action: ")[0]
         reason = lf.frame.reason
         if reason is None:
             assert "reason" not in r.label

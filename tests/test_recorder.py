@@ -359,3 +359,18 @@ def test_bad_input_is_named(tmp_path):
     recorder.close()
     with pytest.raises(RuntimeError, match="closed"):
         recorder.log_step(observation, info, None)
+
+
+def test_the_answer_panel_shows_the_planners_reason():
+    from eval.recorder import _answer_markdown
+    from policy import make_policy
+
+    oracle = make_policy("oracle")
+    info = {"dt": 0.2, "walls": [], "robot": {"x": 0.0, "y": 0.0, "yaw": 0.0, "v": 1.0, "omega": 0.0, "radius": 0.3,
+                                             "goal": [10.0, 0.0], "goal_tolerance": 0.5},
+            "pedestrians": [{"id": 7, "position": [3.0, 0.0], "velocity": [-1.0, 0.0], "radius": 0.3}]}
+    obs = {"goal": np.array([10.0, 0.0]), "velocity": np.array([1.0, 0.0])}
+    output = oracle.act(obs, info)
+    assert output.reason["kind"] == "pedestrian" and output.reason["id"] == 7
+    text = _answer_markdown(output)
+    assert f"**Reason:** pedestrian #7, {output.reason['relation']}" in text

@@ -1,0 +1,423 @@
+"""`autospatial-sim dagger`: closed-loop data aggregation (DAgger) for a trained VLM policy.
+
+Every iteration i = 1..N:
+
+1. **Visit.** The current model drives in the simulator (EPISODES per scene, seeds of their own).
+   At each of its decisions the expert (the oracle planner) takes over with probability
+   beta_i = BETA * 0.5^(i-1), so the states drift from the expert's towards the model's own.
+2. **Label.** Every K-th visited state gets the expert's action and reason for that state, in
+   the dataset's format (round 2 automatic), in OUT/iterI/visited/.
+3. **Aggregate.** OUT/iterI/data/ = the starting dataset + everything visited so far, each
+   visited record tagged ``"dagger_iteration": i`` and ``"split": "train"``.
+4. **Retrain**, continuing from the current model with its own training options, for EPOCHS
+   passes over the aggregated data (OUT/iterI/model/).
+5. **Evaluate** it in closed loop on held-out seeds (OUT/iterI/eval/).
+
+Beside the iterations, the same number of optimizer steps is spent on more epochs of the starting
+dataset alone (OUT/control/), evaluated on the same seeds: the comparison DAgger has to win. Every
+evaluation runs the oracle and the straight baseline on the same seeds beside the model (the
+reference lines). OUT/curve.md and OUT/curve.png are the learning curve: success, collision rate
+and minimum distance per iteration; OUT/curve.json the same for machines.
+
+Every stage keeps what a previous run of the same plan finished, so a killed run continues
+where it stopped when started again with the same arguments.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shutil
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from autospatial_common.args import csv_list, fraction, non_negative_int, positive_float, positive_int
+from autospatial_common.files import read_json, write_json
+
+CURVE_METRICS = ("success", "collision", "min_distance_m")
+BASELINES = ("oracle", "straight")   # the reference lines of every evaluation
+
+
+@dataclass(frozen=True)
+class DaggerPlan:
+    """What one DAgger run does (see the module docstring)."""
+
+    model: str                  # the trained model to start from
+    data: str                   # the dataset it was trained on (its test split is never trained on)
+    out: str
+    scenes: tuple[str, ...] = ("crossing", "overtaking", "frontal_approach")
+    iterations: int = 2
+    episodes: int = 4           # visited episodes per scene and iteration
+    beta: float = 0.5           # expert share of the decisions in iteration 1, halved each iteration
+    every: int = 2              # label every K-th visited step
+    epochs: float = 1.0         # retraining passes over the aggregated data, per iteration
+    eval_episodes: int = 3      # held-out seeds per scene
+    eval_seed: int = 1000       # the first held-out seed
+    seed: int = 0
+    workers: int = 1
+    time_limit: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1 or self.episodes < 1 or self.every < 1 or self.eval_episodes < 1 or self.workers < 1:
+            raise ValueError("iterations, episodes, every, eval_episodes and workers must be >= 1")
+        if not 0.0 <= self.beta <= 1.0:
+            raise ValueError(f"beta must be in [0, 1], got {self.beta}")
+        if not self.epochs > 0:
+            raise ValueError(f"epochs must be > 0, got {self.epochs}")
+        if not self.scenes:
+            raise ValueError("give at least one scene")
+
+    def beta_at(self, iteration: int) -> float:
+        return self.beta * 0.5 ** (iteration - 1)
+
+
+@dataclass
+class Mixed:
+    """What the mixed driver returns each step: the driver's command, the expert's label."""
+
+    command: np.ndarray
+    action: Any             # the expert's action for this state: the label
+    reason: Any             # the expert's reason: the round-2 explanation
+    decision_time_s: float
+    expert_drove: bool
+
+
+class ExpertMix:
+    """Drives with the learner, handing each of its decisions to the expert with probability
+    ``beta`` (drawn from the episode's seed); every step reports the expert's action and reason."""
+
+    name = "dagger-mix"
+
+    def __init__(self, learner: Any, expert: Any, beta: float) -> None:
+        self.learner, self.expert, self.beta = learner, expert, float(beta)
+        self._rng = np.random.default_rng(0)
+        self._expert_drives = False
+
+    def reset(self, seed: int | None = None) -> None:
+        self.learner.reset(seed=seed)
+        self.expert.reset(seed=seed)
+        self._rng = np.random.default_rng([0 if seed is None else int(seed), 0xDA66E4])
+        self._expert_drives = False
+
+    def act(self, observation: Any, info: Any) -> Mixed:
+        expert = self.expert.act(observation, info)
+        learner = self.learner.act(observation, info)  # every step: it holds its decision in between
+        if learner.decided:
+            self._expert_drives = bool(self._rng.random() < self.beta)
+        driver = expert if self._expert_drives else learner
+        return Mixed(driver.command, expert.action, expert.reason, learner.decision_time_s, self._expert_drives)
+
+
+@dataclass(frozen=True)
+class VisitTask:
+    episode: Any                # apps.generate.EpisodeTask (policy: the learner's model folder)
+    beta: float
+
+
+_LEARNERS: dict[str, Any] = {}  # one model per worker process, reset per episode
+
+
+def visit_episode(task: VisitTask) -> tuple[list, dict[str, Any]]:
+    """One visited episode, labelled with the expert (a worker-pool task)."""
+    from apps.generate import label_episode
+    from policy import make_policy
+
+    model = task.episode.policy
+    if model not in _LEARNERS:
+        _LEARNERS.clear()
+        _LEARNERS[model] = make_policy(f"vlm:{model}")
+    mix = ExpertMix(_LEARNERS[model], make_policy("oracle"), task.beta)
+    records, entry = label_episode(task.episode, mix)
+    return records, {**entry, "beta": task.beta}
+
+
+def _check_plan(out: Path, plan: DaggerPlan) -> None:
+    path = out / "dagger-plan.json"
+    wanted = json.loads(json.dumps(asdict(plan)))
+    if path.exists() and read_json(path, ValueError, "DAgger plan") != wanted:
+        raise ValueError(f"{out} holds a DAgger run with other settings ({path}); use another --out or delete it")
+    write_json(path, wanted)
+
+
+def _dataset_facts(data: Path) -> tuple[dict[str, Any], list[int] | None]:
+    """The labeler settings and camera image size the starting dataset was generated with."""
+    manifest = read_json(data / "manifest.json", ValueError, "dataset manifest")
+    configuration = manifest.get("configuration") or {}
+    size = (configuration.get("generate") or {}).get("image_size")
+    return configuration.get("labeler") or {}, size
+
+
+def visit(plan: DaggerPlan, iteration: int, model: Path, folder: Path) -> Path:
+    """Stages 1-2: the model's own states, labelled with the expert, as a dataset folder."""
+    from tqdm import tqdm
+
+    from apps.generate import EpisodeTask, episode_seed
+    from autospatial_common.pool import map_ordered
+    from autospatial_sim import load_scene
+    from labeler.config import LabelerConfig
+    from labeler.dataset import DatasetWriter
+
+    if (folder / "manifest.json").exists():
+        print(f"      reusing {folder}")
+        return folder
+    labeler, size = _dataset_facts(Path(plan.data))
+    config = LabelerConfig.from_dict(labeler) if labeler else LabelerConfig()
+    tmp = folder.with_name(folder.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    writer = DatasetWriter(tmp, "simulator", plan.seed, config)
+    beta = plan.beta_at(iteration)
+    # seeds of their own: a stream apart from generate's (scene names prefixed) and from the held-out ones
+    def max_steps(scene: str) -> int | None:  # the plan's time limit, as evaluate applies it
+        return None if plan.time_limit is None else int(round(plan.time_limit / load_scene(scene).dt))
+
+    tasks = [VisitTask(EpisodeTask(scene, k, episode_seed(plan.seed + 7919 * iteration, f"dagger/{scene}", k),
+                                   str(writer.out), plan.every, plan.seed, tuple(size) if size else None,
+                                   config.to_dict(), str(model), max_steps(scene), prefix=f"dagger{iteration}-"),
+                       beta)
+             for scene in plan.scenes for k in range(plan.episodes)]
+    entries = []
+    with tqdm(total=len(tasks), desc=f"visit (beta {beta:.2f})", unit="episode") as bar:
+        for records, entry in map_ordered(visit_episode, tasks, plan.workers,
+                                          name=lambda t: f"episode {t.episode.name}"):
+            writer.extend(records)
+            entries.append(entry)
+            bar.update()
+            bar.set_postfix(records=len(writer.records), last=entry["outcome"])
+    writer.finish(episodes=entries, frames={"labelled": len(writer.records), "damaged": 0},
+                  configuration={"labeler": config.to_dict(),
+                                 "generate": {"scenes": list(plan.scenes), "episodes": plan.episodes,
+                                              "every": plan.every, "image_size": size,
+                                              "policy": f"dagger: vlm:{model} with the oracle (beta {beta})",
+                                              "round2": "automatic: ground-truth groups, oracle action and reason"}})
+    shutil.rmtree(folder, ignore_errors=True)
+    tmp.rename(folder)
+    return folder
+
+
+def aggregate(plan: DaggerPlan, iteration: int, out: Path) -> Path:
+    """Stage 3: the starting dataset and every iteration's visited states so far."""
+    from labeler.tools import merge_folders
+
+    data = out / f"iter{iteration}" / "data"
+    if (data / "manifest.json").exists():
+        print(f"      reusing {data}")
+        return data
+    sources: list[tuple[str | Path, dict[str, Any]]] = [(plan.data, {})]
+    sources += [(out / f"iter{i}" / "visited", {"split": "train", "dagger_iteration": i})
+                for i in range(1, iteration + 1)]
+    tmp = data.with_name("data.partial")
+    merge_folders(sources, tmp, {"dagger_iteration": iteration})
+    tmp.rename(data)
+    return data
+
+
+def retrain(start: Path, data: Path, out: Path, epochs: float) -> dict[str, Any]:
+    """Stage 4: continue training ``start`` on ``data`` with the options it was trained with."""
+    from policy.tiny import read_marker
+    from policy.train import TrainOptions, train
+
+    marker = read_marker(out) if out.exists() else {}
+    if marker.get("trained") and marker.get("data") == str(data):
+        print(f"      reusing {out}")
+        return marker
+    previous = read_marker(start).get("options") or {}
+    keep = ("lr", "batch_size", "grad_accum", "lora", "system_prompt", "downsample_empty", "repeat_avoiding",
+            "max_length", "seed",
+            "vision_lr_scale", "weight_decay", "warmup_ratio", "max_grad_norm")
+    options = TrainOptions(data=str(data), model=str(start), out=str(out), epochs=epochs,
+                           **{k: previous[k] for k in keep if k in previous and k in TrainOptions.__dataclass_fields__})
+    # a run killed after a checkpoint continues from it
+    resume = (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir())
+    summary = train(dataclasses.replace(options, resume=resume), progress=True)
+    print(f"      {summary['steps']} steps, loss {summary['first_loss']:.3f} -> {summary['final_loss']:.3f}")
+    return read_marker(out)
+
+
+def evaluate_model(plan: DaggerPlan, model: Path, folder: Path) -> dict[str, Any]:
+    """Stage 5 (and the control arm): closed loop on the held-out seeds, beside the oracle and the
+    straight baseline on the same seeds (cheap without a camera), with its report."""
+    from eval.report import write_report
+    from eval.runner import evaluate
+
+    metrics = evaluate([f"vlm:{model}", *BASELINES], list(plan.scenes), plan.eval_episodes, plan.eval_seed,
+                       folder, workers=plan.workers, time_limit=plan.time_limit)
+    write_report(folder)
+    return metrics
+
+
+def _vlm_name(metrics: dict[str, Any]) -> str:
+    return metrics["config"]["policy_names"][0]
+
+
+def _pooled(metrics: dict[str, Any], policy: str | None = None) -> dict[str, float | None]:
+    """Means over every episode of ``policy`` (all scenes pooled)."""
+    rows = [r for r in metrics["episodes"] if policy is None or r["policy"] == policy]
+    out: dict[str, float | None] = {"episodes": float(len(rows))}
+    for name in CURVE_METRICS:
+        values = [float(r["metrics"][name]) for r in rows if r["metrics"].get(name) is not None]
+        out[name] = float(np.mean(values)) if values else None
+    return out
+
+
+def _steps(model: Path) -> int:
+    from policy.tiny import read_marker
+
+    return int(read_marker(model).get("steps") or 0)
+
+
+def control_epochs(plan: DaggerPlan, out: Path) -> float:
+    """Epochs of the starting dataset that take as many optimizer steps as all the retraining."""
+    import math
+
+    from policy.tiny import read_marker
+
+    steps = sum(_steps(out / f"iter{i}" / "model") for i in range(1, plan.iterations + 1))
+    marker = read_marker(plan.model)
+    options = marker["options"]
+    per_epoch = math.ceil(math.ceil(marker["counts"]["used"] / options["batch_size"]) / options["grad_accum"])
+    return max(steps / max(per_epoch, 1), 1e-3)
+
+
+def write_curve(out: Path, rows: list[dict[str, Any]], reference: dict[str, dict[str, float | None]]) -> Path:
+    """curve.md (the table) and curve.png (success, collision, minimum distance per iteration)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+    lines = ["# DAgger learning curve", "",
+             "Held-out seeds, every scene pooled. `control`: the same optimizer steps spent on more epochs of "
+             "the starting dataset.", "",
+             "| run | training steps | records | success | collision | min distance (m) |", "|---|---|---|---|---|---|"]
+    for row in rows:
+        lines.append(f"| {row['run']} | {row['steps']} | {row['records']} | {fmt(row['success'])} | "
+                     f"{fmt(row['collision'])} | {fmt(row['min_distance_m'])} |")
+    for name, values in reference.items():
+        lines.append(f"| {name} (reference) | - | - | {fmt(values['success'])} | {fmt(values['collision'])} | "
+                     f"{fmt(values['min_distance_m'])} |")
+    (out / "curve.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+    iters = [r for r in rows if r["run"] != "control"]
+    control = next((r for r in rows if r["run"] == "control"), None)
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    for ax, name, title in zip(axes, CURVE_METRICS, ("success rate", "collision rate", "min distance (m)")):
+        xs = list(range(len(iters)))
+        ys = [np.nan if r[name] is None else r[name] for r in iters]
+        ax.plot(xs, ys, "o-", color="tab:blue", label="VLM (DAgger)")
+        if control is not None and control[name] is not None:
+            ax.plot([xs[-1]], [control[name]], "s", color="tab:purple", label="VLM (more epochs)")
+        for (ref, values), colour in zip(reference.items(), ("tab:green", "tab:red")):
+            if values[name] is not None:
+                ax.axhline(values[name], ls="--", color=colour, label=ref)
+        ax.set_xticks(xs, [r["run"] for r in iters])
+        ax.set_title(title)
+        if name != "min_distance_m":
+            ax.set_ylim(-0.05, 1.05)
+    axes[0].legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    path = out / "curve.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
+    """Run (or finish) every iteration, the control arm and the curve; returns the curve rows."""
+    from apps.demo import Stages
+    from autospatial_sim import load_scene
+    from labeler.dataset import load_dataset
+    from policy.tiny import read_marker
+
+    out = Path(plan.out)
+    for scene in plan.scenes:
+        load_scene(scene)            # a bad name fails here, before any work
+    if not read_marker(plan.model).get("trained"):
+        raise ValueError(f"--model {plan.model}: not a model trained by `autospatial-sim train` "
+                         "(its autospatial_model.json says nothing of its training)")
+    load_dataset(plan.data)          # a bad dataset fails here too
+    out.mkdir(parents=True, exist_ok=True)
+    _check_plan(out, plan)
+    stages = stages or Stages(1 + 3 * plan.iterations + 1)
+
+    start = Path(plan.model)
+    first = stages.run("evaluating the starting model beside the oracle and straight",
+                       lambda: evaluate_model(plan, start, out / "iter0" / "eval"))
+    rows = [{"run": "iter0", "steps": _steps(start), "records": read_marker(start)["counts"]["used"],
+             **_pooled(first, _vlm_name(first))}]
+    model = start
+    for i in range(1, plan.iterations + 1):
+        folder = out / f"iter{i}"
+        stages.run(f"iteration {i}: the model drives, the oracle labels (beta {plan.beta_at(i):.2f})",
+                   lambda: visit(plan, i, model, folder / "visited"))
+        data = aggregate(plan, i, out)
+        marker = stages.run(f"iteration {i}: retraining on {data}", lambda: retrain(model, data, folder / "model",
+                                                                                   plan.epochs))
+        model = folder / "model"
+        metrics = stages.run(f"iteration {i}: closed-loop evaluation", lambda: evaluate_model(plan, model,
+                                                                                              folder / "eval"))
+        rows.append({"run": f"iter{i}", "steps": rows[-1]["steps"] + int(marker["steps"]),
+                     "records": marker["counts"]["used"], **_pooled(metrics, _vlm_name(metrics))})
+    epochs = control_epochs(plan, out)
+    control_model = out / "control" / "model"
+
+    def control_arm() -> dict[str, Any]:
+        retrain(start, Path(plan.data), control_model, epochs)
+        return evaluate_model(plan, control_model, out / "control" / "eval")
+
+    control = stages.run(f"control: {epochs:.2f} more epochs of the starting dataset, same evaluation", control_arm)
+    rows.append({"run": "control", "steps": rows[0]["steps"] + _steps(control_model),
+                 "records": read_marker(control_model)["counts"]["used"], **_pooled(control, _vlm_name(control))})
+    refs = {name: _pooled(first, name) for name in BASELINES}
+    write_json(out / "curve.json", {"rows": rows, "reference": refs})
+    plot = write_curve(out, rows, refs)
+    print((out / "curve.md").read_text(encoding="utf-8"))
+    print(f"learning curve: {out / 'curve.md'}, {plot}")
+    return {"rows": rows, "reference": refs}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", required=True, help="trained model folder to start from (from `train`)")
+    p.add_argument("--data", required=True, help="the dataset folder it was trained on (train/test split)")
+    p.add_argument("--out", required=True, help="DAgger folder: iterations, control, reference, curve")
+    p.add_argument("--scenes", type=csv_list, default=list(DaggerPlan.scenes),
+                   help=f"comma list of scenes to visit and evaluate (default: {','.join(DaggerPlan.scenes)})")
+    p.add_argument("--iterations", type=positive_int, default=DaggerPlan.iterations, help="DAgger iterations")
+    p.add_argument("--episodes", type=positive_int, default=DaggerPlan.episodes,
+                   help="visited episodes per scene and iteration")
+    p.add_argument("--beta", type=fraction, default=DaggerPlan.beta,
+                   help="share of decisions the expert takes in iteration 1, halved each iteration (0: the "
+                        "model drives alone)")
+    p.add_argument("--every", type=positive_int, default=DaggerPlan.every, help="label every K-th visited step")
+    p.add_argument("--epochs", type=positive_float, default=DaggerPlan.epochs,
+                   help="retraining passes over the aggregated data per iteration")
+    p.add_argument("--eval-episodes", type=positive_int, default=DaggerPlan.eval_episodes,
+                   help="held-out seeds per scene")
+    p.add_argument("--eval-seed", type=non_negative_int, default=DaggerPlan.eval_seed,
+                   help="first held-out seed (episode k uses it + k)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the visited episodes and the mixing")
+    p.add_argument("--workers", type=positive_int, default=1, help="worker processes (results do not depend on it)")
+    p.add_argument("--time-limit", type=positive_float, default=None, help="seconds per episode (default: the scene's)")
+
+
+def main(args: argparse.Namespace) -> int:
+    from eval.cli import input_errors
+
+    @input_errors
+    def run(a: argparse.Namespace) -> int:
+        try:
+            plan = DaggerPlan(model=a.model, data=a.data, out=a.out, scenes=tuple(a.scenes), iterations=a.iterations,
+                              episodes=a.episodes, beta=a.beta, every=a.every, epochs=a.epochs,
+                              eval_episodes=a.eval_episodes, eval_seed=a.eval_seed, seed=a.seed,
+                              workers=a.workers, time_limit=a.time_limit)
+            run_dagger(plan)
+        except (ValueError, FileNotFoundError) as err:
+            print(f"autospatial-sim dagger: error: {err}", file=sys.stderr)
+            return 2
+        return 0
+
+    return run(args)
