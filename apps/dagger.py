@@ -229,7 +229,7 @@ def retrain(start: Path, data: Path, out: Path, epochs: float) -> dict[str, Any]
             "max_length", "seed",
             "vision_lr_scale", "weight_decay", "warmup_ratio", "max_grad_norm")
     options = TrainOptions(data=str(data), model=str(start), out=str(out), epochs=epochs,
-                           **{k: previous[k] for k in keep if k in previous and k in TrainOptions.__dataclass_fields__})
+                           **{k: previous[k] for k in keep if k in previous})
     # a run killed after a checkpoint continues from it
     resume = (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir())
     summary = train(dataclasses.replace(options, resume=resume), progress=True)
@@ -282,6 +282,11 @@ def control_epochs(plan: DaggerPlan, out: Path) -> float:
     return max(steps / max(per_epoch, 1), 1e-3)
 
 
+def format_value(value: float | None) -> str:
+    """A table cell of the curve: two decimals, "-" for a metric no episode had."""
+    return "-" if value is None else f"{value:.2f}"
+
+
 def write_curve(out: Path, rows: list[dict[str, Any]], reference: dict[str, dict[str, float | None]]) -> Path:
     """curve.md (the table) and curve.png (success, collision, minimum distance per iteration)."""
     import matplotlib
@@ -289,7 +294,7 @@ def write_curve(out: Path, rows: list[dict[str, Any]], reference: dict[str, dict
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+    fmt = format_value
     lines = ["# DAgger learning curve", "",
              "Held-out seeds, every scene pooled. `control`: the same optimizer steps spent on more epochs of "
              "the starting dataset.", "",

@@ -169,8 +169,9 @@ def record_one(out: Path, model: Path, plan: DemoPlan) -> Path:
 
 
 def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, Any], plan: DemoPlan) -> Path:
+    from apps.dagger import format_value as fmt
+
     curve = json.loads((out / "dagger" / "curve.json").read_text(encoding="utf-8"))
-    fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
     lines = ["# AutoSpatial-Sim demo", "",
              f"Spatial benchmark (tiny VLM, {spatial['records']} test records): overall "
              f"{spatial['overall']:.3f}, direction {spatial['direction']:.3f}, zone {spatial['zone']:.3f}, "

@@ -92,6 +92,11 @@ class PlannerConfig:
     crossing_speed: float = 0.3
 
 
+def _any_risk(risk: np.ndarray) -> bool:
+    """Some obstacle costs something on this rollout (``risk``: one cost per obstacle)."""
+    return bool(risk.size and risk.max() > 0)
+
+
 _HEADING_INDEX = np.array([HEADINGS.index(a.heading) for a in ALL_ACTIONS])  # 0 = left ... 4 = right
 
 
@@ -104,8 +109,8 @@ class OraclePolicy(Policy):
     the action of least cost = collision + proximity (surface distances) - progress to the goal +
     small heading, switching and keep-right terms. Reads the ground truth in ``info``.
 
-    Each decision also says why (``Decision.reason``), from the planner's own costs. The constraining obstacle is the
-    pedestrian or wall with the largest share of the collision + proximity cost of the
+    Each decision also says why (``Decision.reason``), from the planner's own costs. The
+    constraining obstacle is the pedestrian or wall with the largest share of the collision + proximity cost of the
     goal-seeking rollout; if that rollout has none, the one of the chosen rollout (the robot
     keeps its distance from it); if neither has any, the way is clear. The relation compares the
     chosen action with the goal-seeking one, in this order: a stop is ``yield``; a heading left
@@ -133,8 +138,8 @@ class OraclePolicy(Policy):
         tolerance = float(info.get("robot", {}).get("goal_tolerance", 0.5))
         costs, obstacle_risk = self._costs(truth, tolerance)
         seek = Action(seek_heading(truth.goal, info.get("camera")), "normal")
-        seek_risk = obstacle_risk[ALL_ACTIONS.index(seek)]
-        if np.linalg.norm(truth.goal) > self.planner.seek_when_clear_m and not (seek_risk.size and seek_risk.max() > 0):
+        if (np.linalg.norm(truth.goal) > self.planner.seek_when_clear_m
+                and not _any_risk(obstacle_risk[ALL_ACTIONS.index(seek)])):
             action = seek
         else:
             if self._last is not None:
@@ -180,7 +185,7 @@ class OraclePolicy(Policy):
         n_peds = len(truth.ped_positions)
         for rollout in (seek, chosen):
             risk = obstacle_risk[ALL_ACTIONS.index(rollout)]
-            if not (risk.size and risk.max() > 0):
+            if not _any_risk(risk):
                 continue
             k = int(np.argmax(risk))
             lateral = float(truth.ped_velocities[k, 1]) if k < n_peds else None
