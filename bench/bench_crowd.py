@@ -9,6 +9,7 @@ For each crowd size, in one run and timed in alternation: env steps/s without ca
 from __future__ import annotations
 
 import argparse
+import gc
 import time
 
 import numpy as np
@@ -34,15 +35,25 @@ def square(people: int) -> dict:
 
 
 def interleaved_rates(*fns, n: int) -> list[float]:
-    """Calls/s of each callable, timed in alternation so machine noise hits all alike."""
+    """Calls/s of each callable, timed in alternation so machine noise hits all alike.
+
+    The garbage collector is off while timing, as `timeit` does: one full collection scans every
+    object of the process (~0.2 s here with the earlier crowd sizes still loaded), and whichever
+    callable it happened to land in absorbed it whole: at 200 people that read 6.7x one run, 10.9x
+    the next."""
     for fn in fns:  # warm up (numba compiles or loads its cache on the first step)
         fn()
     spent = [0.0] * len(fns)
-    for _ in range(n):
-        for k, fn in enumerate(fns):
-            t0 = time.perf_counter()
-            fn()
-            spent[k] += time.perf_counter() - t0
+    gc.collect()
+    gc.disable()
+    try:
+        for _ in range(n):
+            for k, fn in enumerate(fns):
+                t0 = time.perf_counter()
+                fn()
+                spent[k] += time.perf_counter() - t0
+    finally:
+        gc.enable()
     return [n / s for s in spent]
 
 
