@@ -97,7 +97,9 @@ def main() -> None:
                         help="new tokens per round for the endpoint overhead (a per-request cost)")
     parser.add_argument("--repeat", type=int, default=3, help="timed repetitions (the fastest is kept)")
     parser.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
-    parser.add_argument("--steps", type=int, default=4, help="env steps per closed-loop lockstep run")
+    parser.add_argument("--steps", type=int, default=10,
+                        help="env steps per closed-loop lockstep run (each episode's reset, its world built, "
+                             "is in the time too)")
     parser.add_argument("--width", type=int, default=320, help="camera width (the env's default camera: 320)")
     parser.add_argument("--height", type=int, default=240, help="camera height (default 240)")
     args = parser.parse_args()
@@ -144,7 +146,7 @@ def main() -> None:
                 for env in envs:
                     env.close()
         runs: dict[int, list[float]] = {n: [] for n in batches}
-        for _ in range(2):
+        for _ in range(max(2, args.repeat)):
             for n in batches:
                 runs[n].append(episodes(n))
         loop = {n: max(v) for n, v in runs.items()}
@@ -163,8 +165,10 @@ def main() -> None:
                     policy.decide(o, i)
                 return (time.perf_counter() - start) / len(sample)
             each(nearby), each(remote)   # warm-up
-            # Interleaved, the fastest of each: the machine's load drifts between runs.
-            pairs = [(each(nearby), each(remote)) for _ in range(max(2, args.repeat))]
+            # Interleaved, the fastest of each: the machine's load drifts between runs, and the
+            # overhead is the difference of two ~80 ms times that each vary by +-10 ms here, so
+            # it takes more pairs than the batch rates (1.4 s a pair).
+            pairs = [(each(nearby), each(remote)) for _ in range(max(8, args.repeat))]
             in_process, endpoint = min(a for a, _ in pairs), min(b for _, b in pairs)
             print(f"per decision ({args.overhead_tokens} tokens per round), one at a time: in-process "
                   f"{in_process * 1000:.1f} ms, endpoint {endpoint * 1000:.1f} ms -> overhead "

@@ -70,7 +70,10 @@ def image_data_url(image: np.ndarray) -> str:
     """A PNG data URL of an RGB uint8 image (lossless: the server decodes the exact pixels)."""
     import cv2
 
-    ok, png = cv2.imencode(".png", np.ascontiguousarray(np.asarray(image, dtype=np.uint8)[..., ::-1]))
+    # zlib level 1: the same size as the default level within 3% on camera frames, in half the
+    # time (a few ms a frame, the largest client-side cost of a decision on 127.0.0.1)
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(np.asarray(image, dtype=np.uint8)[..., ::-1]),
+                           [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
         raise ValueError("could not encode the image as PNG")
     return "data:image/png;base64," + base64.b64encode(png.tobytes()).decode("ascii")
@@ -215,14 +218,18 @@ class EndpointPolicy(ConversationPolicy):
 
     def _request(self, messages: list[dict[str, Any]], image: np.ndarray) -> str | AskFailure:
         import openai
+        from openai.types.chat import ChatCompletion
 
         c = self.config
         options: dict[str, Any] = {"max_tokens": int(c.max_new_tokens),
                                    "temperature": float(c.temperature) if c.do_sample else 0.0}
         start = time.perf_counter()
         try:
-            response = self.client.chat.completions.create(
-                model=self.model, messages=openai_messages(messages, image, self._data_url(image)), **options)
+            # The client's documented raw `post`, with its retries, timeouts, errors and response
+            # model: `chat.completions.create` would first walk the whole body through its
+            # type-driven transform, 3-4 ms a request for a body that is plain JSON already.
+            body = {"model": self.model, "messages": openai_messages(messages, image, self._data_url(image)), **options}
+            response = self.client.post("/chat/completions", cast_to=ChatCompletion, body=body)
             return Answer(answer_text(response, self.base_url), time.perf_counter() - start)
         except openai.OpenAIError as err:
             return AskFailure(describe_error(err, self.base_url), time.perf_counter() - start)

@@ -52,17 +52,22 @@ def load_model(model_dir: str | Path, device: str | None = None, dtype: str | No
 
 
 SMALL_MODEL_PARAMETERS = 50_000_000
+# From this many prompts per `generate`, a small model's per-token work is large enough for all
+# the process's threads to pay (bench/bench_batch.py, 2 cores: 8 prompts 7.9 vs 5.2-6.3 decisions/s
+# on two threads vs one; 4 prompts even; 1 prompt loses to thread synchronisation).
+THREADED_BATCH = 8
 
 
 @contextmanager
-def _decode_threads(model: Any, device: str):
-    """One CPU thread while decoding a small model: its per-token matmuls are so small that
-    thread synchronisation dominates (40x slower with 2 threads on a busy 2-core machine)."""
+def _decode_threads(model: Any, device: str, batch: int):
+    """One CPU thread while decoding a small model in small batches: its per-token matmuls are so
+    small that thread synchronisation dominates (40x slower with 2 threads on a busy 2-core
+    machine). Pool workers already hold their share of the cores (autospatial_common/pool.py)."""
     import torch
 
     small = device == "cpu" and sum(p.numel() for p in model.parameters()) < SMALL_MODEL_PARAMETERS
     before = torch.get_num_threads()
-    if small:
+    if small and batch < THREADED_BATCH:
         torch.set_num_threads(1)
     try:
         yield
@@ -85,12 +90,16 @@ def generate_batch(loaded: LoadedModel, conversations: Sequence[Sequence[Mapping
     processor, model = loaded.processor, loaded.model
     tokenizer = processor.tokenizer
     pad_id = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else tokenizer.eos_token_id
-    options: dict[str, Any] = {"max_new_tokens": max_new_tokens, "do_sample": do_sample, "pad_token_id": pad_id}
+    # A static cache is allocated once per call and written in place; the default dynamic cache
+    # concatenates every layer's keys and values at every token, a copy that grows with batch x
+    # length (14% of a batch-8 decision of the tiny model, bench/bench_batch.py). Same tokens.
+    options: dict[str, Any] = {"max_new_tokens": max_new_tokens, "do_sample": do_sample, "pad_token_id": pad_id,
+                               "cache_implementation": "static"}
     if do_sample:
         options["temperature"] = temperature
     # The processor's image work too runs on one thread for a small model: its small tensor ops
     # lose more to thread synchronisation than they gain (2x per decision on a busy 2-core machine).
-    with torch.inference_mode(), _decode_threads(model, loaded.device):
+    with torch.inference_mode(), _decode_threads(model, loaded.device, len(conversations)):
         encoded = [encode(processor, messages, image, train=False, where=f"prompt {i}")
                    for i, (messages, image) in enumerate(zip(conversations, images))]
         batch = {k: v.to(loaded.device) for k, v in collate(encoded, pad_id, padding_side="left").items()}
