@@ -131,10 +131,12 @@ class Arrival:
 class Crowd:
     """N pedestrians; with `react_to_robot` they also feel `RobotRepulsion`."""
 
-    def __init__(self, instance: SceneInstance, dt: float, rng: np.random.Generator):
+    def __init__(self, instance: SceneInstance, dt: float, rng: np.random.Generator,
+                 react_to_robot: bool | None = None):
         spec = instance.spec
         self.spec, self.rng, self.dt = spec, rng, dt
-        self.react_to_robot = spec.react_to_robot
+        # False for the crowd "without the robot" the evaluation compares against (env.py)
+        self.react_to_robot = spec.react_to_robot if react_to_robot is None else react_to_robot
         starts = instance.pedestrians
         n = len(starts)
         self.ids = np.arange(n)

@@ -2,6 +2,7 @@
 (the spec is the class docstring of :class:`SocialNavEnv`)."""
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from typing import Any
@@ -32,6 +33,9 @@ class SocialNavEnv(gym.Env):
     - ``renderer``: ``"tiny"`` (CPU), ``"egl"`` (OpenGL through EGL) or ``"auto"``.
     - ``react_to_robot``, ``body``, ``time_limit``, ``crowd_backend``: override the scene's fields
       of those names (``crowd_backend``: ``"fast"`` or ``"pysocialforce"``, the reference).
+    - ``crowd_without_robot``: also step the same seed's crowd as if there were no robot (people
+      who ignore it), for the metrics of how much the robot changed their motion; its state is
+      ``info["pedestrians_without_robot"]``. Off by default; ``evaluate`` turns it on.
 
     **Action**: ``Box([-v_max_back, -omega_max], [v_max, omega_max])`` float32, (v m/s, omega
     rad/s), from the scene's robot limits; the robot tracks it within its accelerations.
@@ -53,7 +57,7 @@ class SocialNavEnv(gym.Env):
     def __init__(self, scene: str | SceneSpec = "crossing", render_mode: str | None = None, *,
                  camera: CameraConfig | bool = True, renderer: str = "auto",
                  react_to_robot: bool | None = None, body: str | None = None, time_limit: float | None = None,
-                 crowd_backend: str | None = None):
+                 crowd_backend: str | None = None, crowd_without_robot: bool = False):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not isinstance(camera, (CameraConfig, bool)):
@@ -95,6 +99,8 @@ class SocialNavEnv(gym.Env):
         self._robot_info = {"radius": r.radius, "goal_tolerance": r.goal_tolerance, **limits.to_info()}
         self._seed, self._episode = None, 0
         self._closed, self._needs_reset = False, True
+        self._with_counterfactual = bool(crowd_without_robot)
+        self.crowd_without_robot: Crowd | None = None
 
     # ---------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -108,6 +114,10 @@ class SocialNavEnv(gym.Env):
         # looks (clothes, heights) get their own stream, drawn whether or not there is a camera,
         # so turning the camera on never changes how the episode unfolds
         self._looks_rng = np.random.default_rng(int(rng.integers(2**63)))
+        if self._with_counterfactual:
+            # the same people on a copy of the stream that moves them (only arrivals draw from it
+            # from here on), so without the robot they walk exactly as this crowd would
+            self.crowd_without_robot = Crowd(instance, self.dt, copy.deepcopy(rng), react_to_robot=False)
         if self.world:
             self.world.build(self.scene, self.crowd.n, self._looks_rng)
         self.t, self.steps = 0.0, 0
@@ -137,6 +147,8 @@ class SocialNavEnv(gym.Env):
         self.robot.step(v, omega, self.dt)
         with np.errstate(divide="ignore", invalid="ignore"):  # the library divides by zero speeds
             arrivals = self.crowd.step(self.robot.xy, self.robot.velocity)
+            if self.crowd_without_robot is not None:
+                self.crowd_without_robot.step(self.robot.xy, self.robot.velocity)  # felt by nobody
         if self.world:
             for arrival in arrivals:
                 if arrival.new_id is not None:
@@ -212,6 +224,11 @@ class SocialNavEnv(gym.Env):
             "events": events,
             "time_limit": self.scene.time_limit,
         }
+        if self.crowd_without_robot is not None:
+            ghost = self.crowd_without_robot
+            info["pedestrians_without_robot"] = [
+                {"id": i, "world_position": p, "world_velocity": v}
+                for i, p, v in zip(ghost.ids.tolist(), ghost.positions.tolist(), ghost.velocities.tolist())]
         c, s = math.cos(robot.yaw), math.sin(robot.yaw)
         dx, dy = self.goal[0] - robot.x, self.goal[1] - robot.y
         obs = {"image": self._image if self.world else self._black,

@@ -49,7 +49,8 @@ LOWER_IS_BETTER = frozenset({"collision", "pedestrian_collisions", "wall_collisi
                              "near_misses", "accel_max", "accel_mean", "jerk_mean", "jerk_max",
                              "path_irregularity", "invalid_actions", "robot_on_person_collisions",
                              "person_on_robot_collisions", "group_space_intrusion_fraction",
-                             "robot_force_on_peds_mean", "robot_force_on_peds_max", "time_not_moving_s", "stalled"})
+                             "robot_force_on_peds_mean", "robot_force_on_peds_max", "ped_path_deviation_mean",
+                             "ped_speed_change_mean", "time_not_moving_s", "stalled"})
 
 OPERATORS: dict[str, Callable[[float, float], bool]] = {
     ">=": operator.ge, "<=": operator.le, ">": operator.gt, "<": operator.lt}

@@ -30,6 +30,11 @@ Conventions (all distances are surface distances, all rates are per second):
   simulator's model of the robot (autospatial_sim.crowd.robot_repulsion) exerts on the people
   present, from the trajectory's positions and velocities; it is what a robot costs the crowd
   whether or not a scene lets the people react.
+- Against the crowd without the robot (trajectories that carry it, `without_robot`: the same
+  seed's people ignoring the robot, stepped beside the real ones): over every step of the span and
+  every person present in both, `ped_path_deviation_mean` is the mean distance (m) between where
+  the person is and where they would have been, and `ped_speed_change_mean` the mean absolute
+  difference of their speeds (m/s). 0 for a robot nobody reacted to; None without that crowd.
 - `time_not_moving_s`: time with the robot's speed (from its positions) below 0.05 m/s.
   `stalled`: the goal not reached and, over the last STALL_WINDOW_S of the episode, the distance
   to the goal shrunk by less than STALL_PROGRESS_M (failure to progress, not a collision).
@@ -69,7 +74,8 @@ NUMERIC_METRICS: tuple[str, ...] = (
     "invalid_actions", "decisions", "duration_s",
     "failed_decisions", "latency_ms_mean", "latency_ms_max",
     "robot_on_person_collisions", "person_on_robot_collisions", "group_space_intrusion_fraction",
-    "robot_force_on_peds_mean", "robot_force_on_peds_max", "time_not_moving_s", "stalled", "composite_score",
+    "robot_force_on_peds_mean", "robot_force_on_peds_max", "ped_path_deviation_mean", "ped_speed_change_mean",
+    "time_not_moving_s", "stalled", "composite_score",
 )
 
 
@@ -186,6 +192,19 @@ def robot_forces(traj: TrajectoryArrays) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0)
 
 
+def robot_effect_on_peds(traj: TrajectoryArrays) -> tuple[float | None, float | None]:
+    """(ped_path_deviation_mean, ped_speed_change_mean) against the crowd without the robot
+    (module doc); (None, None) when the trajectory does not carry it or nobody is in both."""
+    if traj.alone_xy is None:
+        return None, None
+    both = traj.present & np.isfinite(traj.alone_xy[..., 0])
+    if not both.any():
+        return None, None
+    deviation = np.linalg.norm(traj.ped_xy[both] - traj.alone_xy[both], axis=1)
+    speed_change = np.abs(np.linalg.norm(traj.ped_vel[both], axis=1) - np.linalg.norm(traj.alone_vel[both], axis=1))
+    return float(deviation.mean()), float(speed_change.mean())
+
+
 def _stalled(full: TrajectoryArrays, goal: np.ndarray, goal_reached: bool) -> bool:
     if goal_reached:
         return False
@@ -261,12 +280,15 @@ def episode_metrics(rows: Sequence[Mapping[str, Any]], spec: EpisodeSpec) -> dic
     robot_on, person_on = collision_attribution(traj, d_ped)
     forces = robot_forces(traj)
     speeds = np.linalg.norm(steps, axis=1) / spec.dt
+    deviation, speed_change = robot_effect_on_peds(traj)
     metrics.update({
         "robot_on_person_collisions": robot_on,
         "person_on_robot_collisions": person_on,
         "group_space_intrusion_fraction": float(group_space_intrusion(traj).sum()) / n,
         "robot_force_on_peds_mean": float(forces.mean()) if forces.size else None,
         "robot_force_on_peds_max": float(forces.max()) if forces.size else None,
+        "ped_path_deviation_mean": deviation,
+        "ped_speed_change_mean": speed_change,
         "time_not_moving_s": float(np.sum(speeds < NOT_MOVING_MPS)) * spec.dt,
         "stalled": _stalled(full, goal, goal_reached),
         "composite_score": (metrics["spl"] + metrics["space_compliance"]) / 2 if success else 0.0,

@@ -77,7 +77,10 @@ def run_episodes(jobs: Sequence[EpisodeJob], root: str | Path, record: bool = Fa
         for job in jobs:
             overrides = {} if job.time_limit is None else {"time_limit": job.time_limit}
             render = needs_camera(job.policy) if camera is None else camera
-            envs.append(autospatial_sim.make_env(job.scene, camera=record or render, **overrides))
+            # the crowd without the robot, for the metrics of how much the robot changed people's
+            # motion (eval/metrics.py): the people's side costs them a second crowd step
+            envs.append(autospatial_sim.make_env(job.scene, camera=record or render, crowd_without_robot=True,
+                                                 **overrides))
             trajectories.append(TrajectoryRows())
             if record:
                 from eval.recorder import Recording

@@ -8,6 +8,10 @@ per step, world frame, metres and seconds, the state after `reset` first:
      "pedestrians": [{"id", "x", "y", "vx", "vy", "radius"}, ...],
      "action": "move straight at normal speed", "invalid": false, "decided": true}
 
+With the crowd "without the robot" (`evaluate` steps it beside the real one: the same seed's
+people ignoring the robot), each line also has `without_robot`: [{"id", "x", "y", "vx", "vy"}, ...],
+what the metrics compare the people's motion against.
+
 `step`, `action`, `invalid` and `decided` are this project's additions: the action is the
 one whose command led to this state (null on the first line). A decision of an endpoint policy
 adds `latency_s` (its requests' wall-clock seconds) and, when it failed, `error` (stop was used). What the metrics need beyond
@@ -93,6 +97,11 @@ def step_row(info: Mapping[str, Any], output: Any | None) -> dict[str, Any]:
         "invalid": False if output is None else bool(output.invalid),
         "decided": False if output is None else bool(output.decided),
     }
+    if "pedestrians_without_robot" in info:
+        row["without_robot"] = [
+            {"id": int(p["id"]), "x": float(p["world_position"][0]), "y": float(p["world_position"][1]),
+             "vx": float(p["world_velocity"][0]), "vy": float(p["world_velocity"][1])}
+            for p in info["pedestrians_without_robot"]]
     # Only for policies that measure it (an endpoint): wall-clock, so absent for the others.
     if output is not None and getattr(output, "latency_s", None) is not None:
         row["latency_s"] = round(float(output.latency_s), 6)
@@ -130,6 +139,10 @@ def check_row(row: Any, where: str) -> None:
         for key in ("id", "x", "y", "vx", "vy", "radius"):
             if not _is_number(ped.get(key)):
                 raise TrajectoryError(f"{where}: pedestrians[{i}].{key} must be a number")
+    for i, ped in enumerate(row.get("without_robot", ())):
+        for key in ("id", "x", "y", "vx", "vy"):
+            if not _is_number(ped.get(key) if isinstance(ped, dict) else None):
+                raise TrajectoryError(f"{where}: without_robot[{i}].{key} must be a number")
 
 
 def _is_number(value: Any) -> bool:
@@ -153,6 +166,10 @@ class TrajectoryArrays:
     ped_group: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), int))   # (N, M), -1: no group
     invalid: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))   # (N,)
     decided: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))   # (N,)
+    # the same people in the crowd without the robot, (N, M, 2), NaN where absent there; None
+    # when the trajectory does not carry that crowd
+    alone_xy: np.ndarray | None = None
+    alone_vel: np.ndarray | None = None
 
     @classmethod
     def from_rows(cls, rows: Sequence[Mapping[str, Any]]) -> TrajectoryArrays:
@@ -175,6 +192,15 @@ class TrajectoryArrays:
                 ped_radius[i, j] = p["radius"]
                 present[i, j] = True
                 ped_group[i, j] = int(p.get("group", -1))
+        alone_xy = alone_vel = None
+        if all("without_robot" in r for r in rows):
+            alone_xy, alone_vel = np.full((n, m, 2), np.nan), np.full((n, m, 2), np.nan)
+            for i, r in enumerate(rows):
+                for p in r["without_robot"]:
+                    j = col.get(int(p["id"]))   # someone who entered only without the robot: no match
+                    if j is not None:
+                        alone_xy[i, j] = (p["x"], p["y"])
+                        alone_vel[i, j] = (p["vx"], p["vy"])
         t = np.array([float(r["t"]) for r in rows])
         if n > 1 and np.any(np.diff(t) <= 0):
             raise TrajectoryError("step times must increase")
@@ -187,6 +213,7 @@ class TrajectoryArrays:
             ped_ids=ids, ped_xy=ped_xy, ped_vel=ped_vel, ped_radius=ped_radius, present=present,
             ped_group=ped_group, invalid=np.array([bool(r.get("invalid", False)) for r in rows]),
             decided=np.array([bool(r.get("decided", False)) for r in rows]),
+            alone_xy=alone_xy, alone_vel=alone_vel,
         )
 
     def head(self, k: int) -> TrajectoryArrays:
@@ -196,4 +223,5 @@ class TrajectoryArrays:
             robot_v=self.robot_v[:k], robot_radius=self.robot_radius[:k], ped_ids=self.ped_ids,
             ped_xy=self.ped_xy[:k], ped_vel=self.ped_vel[:k], ped_radius=self.ped_radius[:k],
             present=self.present[:k], ped_group=self.ped_group[:k], invalid=self.invalid[:k],
-            decided=self.decided[:k])
+            decided=self.decided[:k], alone_xy=None if self.alone_xy is None else self.alone_xy[:k],
+            alone_vel=None if self.alone_vel is None else self.alone_vel[:k])

@@ -282,3 +282,44 @@ def test_the_robots_force_on_people_is_the_crowds_own_model():
     assert m["robot_force_on_peds_max"] == pytest.approx(max(expected))
     assert m["robot_force_on_peds_mean"] == pytest.approx(np.mean(expected))
     assert episode_metrics(make_rows(robot, v=1.0), spec())["robot_force_on_peds_mean"] is None
+
+
+def test_the_robots_effect_against_the_crowd_without_it_on_hand_built_rows():
+    n = 10
+    robot = line_x(n, speed=1.0)
+    rows = make_rows(robot, peds=[(1, *still(n, 3.0, 1.0), 0.3), (2, *still(n, 6.0, -1.0), 0.3)])
+    m = episode_metrics(rows, spec())
+    assert m["ped_path_deviation_mean"] is None and m["ped_speed_change_mean"] is None   # no such crowd
+    for k, row in enumerate(rows):   # without the robot, person 1 would stand 0.4 m further left
+        row["without_robot"] = [{"id": 1, "x": 3.0, "y": 1.4, "vx": 0.5, "vy": 0.0},   # walking at 0.5 m/s there
+                                {"id": 2, "x": 6.0, "y": -1.0, "vx": 0.0, "vy": 0.0},
+                                {"id": 9, "x": 0.0, "y": 0.0, "vx": 0.0, "vy": 0.0}]   # only there: no match
+    m = episode_metrics(rows, spec())
+    assert m["ped_path_deviation_mean"] == pytest.approx((0.4 + 0.0) / 2)
+    assert m["ped_speed_change_mean"] == pytest.approx((0.5 + 0.0) / 2)
+
+
+def test_the_crowd_without_the_robot_in_a_real_episode():
+    """The env's crowd without the robot: with people who ignore the robot it is the real crowd
+    step for step (both metrics exactly 0); a robot driving into reacting people moves them."""
+    import autospatial_sim
+    from autospatial_sim.rollout import rollout
+    from eval.runner import TrajectoryRows
+    from eval.trajectory import EpisodeSpec
+    from policy import make_policy
+
+    def run(react: bool) -> dict:
+        env = autospatial_sim.make_env("frontal_approach", camera=False, crowd_without_robot=True,
+                                       react_to_robot=react, time_limit=8.0)
+        rows = TrajectoryRows()
+        try:
+            result = rollout(env, make_policy("straight"), 3, [rows])
+        finally:
+            env.close()
+        assert all("without_robot" in r for r in rows.rows)
+        return episode_metrics(rows.rows, EpisodeSpec.from_info(result.info))
+
+    ignoring = run(False)
+    assert ignoring["ped_path_deviation_mean"] == 0.0 and ignoring["ped_speed_change_mean"] == 0.0
+    reacting = run(True)
+    assert reacting["ped_path_deviation_mean"] > 0.05 and reacting["ped_speed_change_mean"] > 0.01
