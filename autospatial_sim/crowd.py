@@ -149,6 +149,7 @@ class Crowd:
         self.robot_radius = spec.robot.radius
         self.walked = np.zeros(n)  # distance walked, drives the gait phase
         self._reached = np.zeros(n, bool)
+        self._steered = np.zeros(n, bool)  # goals set from outside every step (autospatial_sim/task.py)
         self.robot_xy, self.robot_velocity = np.asarray(instance.robot_start, float), np.zeros(2)
 
         pos = np.array([s.position for s in starts], float).reshape(-1, 2)
@@ -197,6 +198,12 @@ class Crowd:
                               self.facing, self._reached)
         return self._handle_arrivals() if arrived and self.spec.on_goal != "stop" else []
 
+    def steer(self, index: int, goal: np.ndarray) -> None:
+        """Set one pedestrian's goal from outside (a led person heads for the robot); from then on
+        reaching it neither turns them round nor replaces them: the caller sets the next one."""
+        self.goals[index] = goal
+        self._steered[index] = True
+
     @property
     def moving(self) -> np.ndarray:
         return self.speeds > FACING_MIN_SPEED
@@ -207,7 +214,7 @@ class Crowd:
         arrivals, handled = [], set()
         for i in np.flatnonzero(reached).tolist():
             members = self._together[i]
-            if i in handled or self.standing[i] or not reached[members].all():
+            if i in handled or self.standing[i] or self._steered[i] or not reached[members].all():
                 continue  # a group turns around only when all of it has arrived
             handled.update(members.tolist())
             flow = self.spec.flows[self.flow[i]]

@@ -18,6 +18,7 @@ from .crowd import Crowd
 from .renderer import WorldRenderer
 from .robot import Robot
 from .scene import CROWD_BACKENDS, SceneSpec, load_scene, sample_scene
+from .task import TaskTracker
 
 
 class SocialNavEnv(gym.Env):
@@ -44,6 +45,10 @@ class SocialNavEnv(gym.Env):
 
     **Episode end**: terminated on a collision (surface distance < 0 to a pedestrian or a wall) or
     on reaching the goal (within ``goal_tolerance``); truncated at the scene's time limit.
+
+    **Tasks**: a scene's ``[task]`` other than "goal" (follow, lead, accompany, join_group) moves
+    the goal with the task and adds ``info["task"]`` (autospatial_sim/task.py); follow and
+    accompany end (``goal_reached``) when the target person reaches their goal, not the robot.
 
     **info** (every reset and step): the ground truth of the frame, docs/ARCHITECTURE.md.
     """
@@ -105,6 +110,9 @@ class SocialNavEnv(gym.Env):
         self.robot = Robot(self.scene.robot, *instance.robot_start, instance.robot_yaw)
         self.goal = tuple(instance.robot_goal.tolist())  # floats: read on every step
         self.crowd = Crowd(instance, self.dt, rng)
+        self.task = TaskTracker(self.scene.task, self.crowd, self.goal) if self.scene.task.active else None
+        if self.task:
+            self.goal = self.task.goal(self.crowd, self.robot.xy)
         # looks (clothes, heights) get their own stream, drawn whether or not there is a camera,
         # so turning the camera on never changes how the episode unfolds
         self._looks_rng = np.random.default_rng(int(rng.integers(2**63)))
@@ -116,7 +124,8 @@ class SocialNavEnv(gym.Env):
             self._seed, self._episode = seed, 0
         else:
             self._episode += 1
-        self.episode_id = f"{self.scene.name}-s{self._seed}-e{self._episode}"
+        # a scene in a folder (francis2023/...) keeps its id a file name
+        self.episode_id = f"{self.scene.name.replace('/', '-')}-s{self._seed}-e{self._episode}"
         events = {"collision": False, "collisions": [], "goal_reached": False, "timeout": False}
         self._needs_reset = False
         return self._observe(events, self._pedestrian_table()[0])
@@ -135,6 +144,8 @@ class SocialNavEnv(gym.Env):
         gx, gy = self.goal
         before = math.hypot(gx - self.robot.x, gy - self.robot.y)
         self.robot.step(v, omega, self.dt)
+        if self.task:
+            self.task.before_crowd_step(self.robot.xy, self.robot.yaw, self.crowd)
         with np.errstate(divide="ignore", invalid="ignore"):  # the library divides by zero speeds
             arrivals = self.crowd.step(self.robot.xy, self.robot.velocity)
         if self.world:
@@ -148,6 +159,12 @@ class SocialNavEnv(gym.Env):
         collisions = self._collisions(touching)
         after = math.hypot(gx - self.robot.x, gy - self.robot.y)
         goal_reached = after <= self.scene.robot.goal_tolerance
+        if self.task and self.task.via:
+            goal_reached = False      # a via point is passed, not reached
+        if self.task:
+            if self.task.task.kind in ("follow", "accompany"):
+                goal_reached = self.task.person_arrived(self.crowd, arrivals)  # their goal, not the robot's
+            self.goal = self.task.goal(self.crowd, self.robot.xy)
         terminated = bool(collisions) or goal_reached
         truncated = not terminated and self.t >= self.scene.time_limit - 1e-9
         events = {"collision": bool(collisions), "collisions": collisions, "goal_reached": goal_reached,
@@ -212,6 +229,8 @@ class SocialNavEnv(gym.Env):
             "events": events,
             "time_limit": self.scene.time_limit,
         }
+        if self.task:
+            info["task"] = self.task.info()
         c, s = math.cos(robot.yaw), math.sin(robot.yaw)
         dx, dy = self.goal[0] - robot.x, self.goal[1] - robot.y
         obs = {"image": self._image if self.world else self._black,

@@ -100,6 +100,7 @@ SCENE_FIELDS = {
     "props": (list, [], None),
     "world": (dict, {}, None),
     "scatter": (dict, {}, None),
+    "task": (dict, {}, None),
 }
 ROBOT_FIELDS = {
     "start": (list, REQUIRED, _point),
@@ -130,6 +131,9 @@ FLOW_FIELDS = {
     "group": (bool, False, None),
     "standing": (bool, False, None),
     "dwell": (list, [0.0, 0.0], lambda v: _range(v) or (None if v[0] >= 0 else "must be >= 0 s")),
+    # a standing group only: "circle" stands its members round a circle with one free place,
+    # the one facing the robot's start (an F-formation the robot can join or leave)
+    "formation": (str, "line", _one_of("line", "circle")),
 }
 WALL_FIELDS = {"segment": (list, REQUIRED, _segment), "height": (NUM, 2.0, _at_most(100.0, "m")),
                "thickness": (NUM, 0.1, _at_most(10.0, "m"))}
@@ -192,6 +196,26 @@ SCATTER_FIELDS = {
     "clearance": (NUM, 3.5, _at_most(20.0, "m", _non_negative)),
     **{key: (int, 0, lambda v: None if 0 <= v <= 200 else "must be in [0, 200]") for key in SCATTER_KINDS},
 }
+# what the robot has to do (scenes/README.md, `[task]`); "goal": reach robot.goal, the default
+TASK_KINDS = ("goal", "follow", "lead", "accompany", "join_group")
+TASK_FIELDS = {
+    "kind": (str, "goal", _one_of(*TASK_KINDS)),
+    "person": (int, 0, lambda v: None if v >= 0 else "must be >= 0"),   # the flow whose first person is the target
+    # follow: the robot's goal this far behind the person; accompany: beside them; lead: the
+    # person's goal this far behind the robot
+    "distance": (NUM, 1.5, _at_most(10.0, "m")),
+    # follow: allowed robot-person distance while behind; accompany: allowed sideways offset;
+    # lead: band[1] is the farthest the person may be when the robot arrives
+    "band": (list, [0.8, 2.5], _unit_range(0.0, 20.0, "m")),
+    "fraction": (NUM, 0.7, lambda v: None if 0 <= v <= 1 else "must be in [0, 1]"),  # of the scored time
+    "grace": (NUM, 3.0, _at_most(600.0, "s", _non_negative)),   # seconds at the start not scored
+    "along": (NUM, 1.0, _at_most(10.0, "m")),      # accompany: the most the robot may be ahead or behind
+    "side": (str, "left", _one_of("left", "right")),   # accompany: the side the robot's goal is on
+    "tolerance": (NUM, 0.5, _at_most(5.0, "m")),   # join_group: how near the group's circle the robot ends
+    # goal and lead: places the robot's goal passes through first, in order (round a corner: the
+    # planners are local and see no way round a wall)
+    "via": (list, [], lambda v: next((f"[{k}] {problem}" for k, p in enumerate(v) if (problem := _point(p))), None)),
+}
 WORLD_DEFAULTS = {key: default for key, (_, default, _) in WORLD_FIELDS.items()}
 
 
@@ -247,6 +271,32 @@ class FlowSpec:
     group: bool
     standing: bool
     dwell: tuple[float, float] = (0.0, 0.0)  # seconds standing at each goal before the next (new_goal)
+    formation: str = "line"   # a standing group's members: side by side, or round a circle with a free place
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """The scene's ``[task]``: what counts as success (eval/metrics.py) and where the robot's goal
+    is (autospatial_sim/task.py). Kind "goal" is the fixed goal of ``[robot]``."""
+    kind: str = "goal"
+    person: int = 0                       # flow index; its first person is the target
+    distance: float = 1.5
+    band: tuple[float, float] = (0.8, 2.5)
+    fraction: float = 0.7
+    grace: float = 3.0
+    along: float = 1.0
+    side: str = "left"
+    tolerance: float = 0.5
+    via: tuple[tuple[float, float], ...] = ()
+
+    @property
+    def active(self) -> bool:
+        """Whether the episode needs a tracker: a person-relative kind, or via points."""
+        return self.kind != "goal" or bool(self.via)
+
+    def to_info(self) -> dict:
+        return {"kind": self.kind, "distance": self.distance, "band": list(self.band), "fraction": self.fraction,
+                "grace": self.grace, "along": self.along, "side": self.side, "tolerance": self.tolerance}
 
 
 @dataclass(frozen=True)
@@ -268,6 +318,7 @@ class SceneSpec:
     source: str = ""
     crowd_backend: str = "fast"  # [pedestrians] crowd_backend, see autospatial_sim/crowd.py
     world: dict = field(default_factory=lambda: dict(WORLD_DEFAULTS))
+    task: TaskSpec = TaskSpec()
 
     @property
     def obstacle_segments(self) -> np.ndarray:
@@ -321,7 +372,11 @@ def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
         flows.append(FlowSpec(
             count=f["count"], start=tuple(map(tuple, f["start"])),
             goal=tuple(map(tuple, f["goal"])) if f["goal"] else None,
-            speed=tuple(f["speed"]), group=f["group"], standing=f["standing"], dwell=tuple(f["dwell"])))
+            speed=tuple(f["speed"]), group=f["group"], standing=f["standing"], dwell=tuple(f["dwell"]),
+            formation=f["formation"]))
+        if f["formation"] == "circle" and not (f["group"] and f["standing"] and f["count"] >= 2):
+            raise SceneError(f"{source}: field 'pedestrians.flow[{i}].formation' \"circle\" needs a standing group "
+                             "(group = true, standing = true, count >= 2)")
     walls = [_read_table(w, WALL_FIELDS, f"walls[{i}]", source) for i, w in enumerate(top["walls"])]
     props = [_read_prop(p, f"props[{i}]", source) for i, p in enumerate(top["props"])]
     world = _read_table(top["world"], WORLD_FIELDS, "world", source)
@@ -336,13 +391,35 @@ def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
         walls=tuple(tuple(map(float, w["segment"])) for w in walls),
         wall_heights=tuple(float(w["height"]) for w in walls),
         wall_thickness=tuple(float(w["thickness"]) for w in walls),
-        props=tuple(props), source=source, world=world)
+        props=tuple(props), source=source, world=world, task=_task_spec(top["task"], flows, source))
     scatter = _read_table(top["scatter"], SCATTER_FIELDS, "scatter", source)
     if any(scatter[key] for key in SCATTER_KINDS):
         _check_robot_clear(spec)  # the scene's own props first: their errors name props[i]
         spec = replace(spec, props=spec.props + scatter_props(spec, scatter))
     _check_robot_clear(spec)
     return spec
+
+
+def _task_spec(data: Any, flows: list[FlowSpec], source: str) -> TaskSpec:
+    """The checked ``[task]`` table: its person must be a flow that can do the task."""
+    task = _read_table(data, TASK_FIELDS, "task", source)
+    kind, person = task["kind"], task["person"]
+    if task["via"] and kind not in ("goal", "lead"):
+        raise SceneError(f"{source}: field 'task.via' is for the goal and lead tasks (this one is {kind!r})")
+    if kind != "goal":
+        if person >= len(flows):
+            raise SceneError(f"{source}: field 'task.person' is flow {person}, but the scene has {len(flows)} flow(s)")
+        flow = flows[person]
+        if kind == "join_group" and not (flow.group and flow.count >= 2):
+            raise SceneError(f"{source}: field 'task.person' of a join_group task must be a group flow "
+                             f"(pedestrians.flow[{person}] is not a group of two or more)")
+        if kind in ("follow", "lead", "accompany") and flow.standing:
+            raise SceneError(f"{source}: field 'task.person' of a {kind} task must be a walking flow "
+                             f"(pedestrians.flow[{person}] is standing)")
+    return TaskSpec(kind=kind, person=person, distance=float(task["distance"]), band=tuple(map(float, task["band"])),
+                    fraction=float(task["fraction"]), grace=float(task["grace"]), along=float(task["along"]),
+                    side=task["side"], tolerance=float(task["tolerance"]),
+                    via=tuple(tuple(map(float, p)) for p in task["via"]))
 
 
 def _read_prop(data: Any, where: str, source: str) -> dict:
@@ -512,6 +589,22 @@ class SceneInstance:
 
 
 GROUP_SPACING = 0.75  # m between members of a group
+CIRCLE_SPACING = 1.2  # m between neighbours round a circle formation (the free place included)
+
+
+def circle_radius(members: int) -> float:
+    """Radius of a circle formation of `members` people and one free place, neighbours CIRCLE_SPACING apart."""
+    return CIRCLE_SPACING / (2 * math.sin(math.pi / (members + 1)))
+
+
+def circle_places(centre: np.ndarray, members: int, free_towards: np.ndarray) -> list[np.ndarray]:
+    """Where the members of a circle formation stand: members + 1 places evenly round `centre`,
+    the one facing `free_towards` left free."""
+    towards = np.asarray(free_towards, float) - centre
+    free = math.atan2(towards[1], towards[0]) if np.linalg.norm(towards) > 1e-9 else 0.0
+    r = circle_radius(members)
+    angles = free + 2 * math.pi * np.arange(1, members + 1) / (members + 1)
+    return [centre + r * np.array([math.cos(a), math.sin(a)]) for a in angles]
 
 
 def uniform_point(rng: np.random.Generator, region) -> np.ndarray:
@@ -550,6 +643,13 @@ def sample_scene(spec: SceneSpec, rng: np.random.Generator) -> SceneInstance:
     for f_index, flow in enumerate(spec.flows):
         groups = [flow.count] if flow.group else [1] * flow.count
         for size in groups:
+            if flow.formation == "circle":
+                anchor = sample_point(rng, flow.start, taken, spec, clearance + 2 * circle_radius(size))
+                for pos in circle_places(anchor, size, start):
+                    inst.pedestrians.append(PedestrianStart(pos, pos.copy(), 0.0, next_group, f_index, True))
+                    taken.append(pos)
+                next_group += 1
+                continue
             anchor = sample_point(rng, flow.start, taken, spec, clearance + (size - 1) * GROUP_SPACING)
             goal_anchor = anchor if flow.standing else uniform_point(rng, flow.goal)
             speed = float(rng.uniform(*flow.speed))

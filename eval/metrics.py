@@ -35,6 +35,10 @@ Conventions (all distances are surface distances, all rates are per second):
   to the goal shrunk by less than STALL_PROGRESS_M (failure to progress, not a collision).
 - `composite_score` = success x (SPL + space compliance) / 2: 0 for a failed episode, 1 for a
   straight run that never comes within 0.5 m of anyone.
+- Tasks (a scene's `[task]`, carried in the EpisodeSpec): `success` = the task's criterion met
+  and no collision; `task_criterion` gives the criterion's numbers (`task_criterion` below).
+  Follow and accompany have no fixed goal: their span is the whole episode, `goal_reached` is
+  False, SPL and the path ratio are None, nothing is `stalled`, and the composite uses 1 for SPL.
 """
 from __future__ import annotations
 
@@ -195,6 +199,81 @@ def _stalled(full: TrajectoryArrays, goal: np.ndarray, goal_reached: bool) -> bo
     return bool(full.t[-1] - full.t[0] >= STALL_WINDOW_S and to_goal[first] - to_goal[-1] < STALL_PROGRESS_M)
 
 
+FACING_MIN_SPEED = 0.1   # m/s: slower, a person keeps their last heading (as autospatial_sim.crowd does)
+
+
+def person_headings(velocities: np.ndarray) -> np.ndarray:
+    """(N, 2) unit headings from one person's (N, 2) velocities: below FACING_MIN_SPEED the last
+    heading is kept; before the first step fast enough, the first such heading; NaN if never."""
+    speed = np.linalg.norm(velocities, axis=1)
+    moving = np.flatnonzero(speed > FACING_MIN_SPEED)
+    out = np.full(velocities.shape, np.nan)
+    if not moving.size:
+        return out
+    last = np.maximum.accumulate(np.where(speed > FACING_MIN_SPEED, np.arange(len(speed)), moving[0]))
+    return velocities[last] / speed[last][:, None]
+
+
+def task_criterion(traj: TrajectoryArrays, task: Mapping[str, Any], goal_step: int | None) -> dict[str, Any]:
+    """Whether the episode met its task (`met`), and the numbers behind it. ``goal_step``: the
+    first step at the goal, None if never.
+    - follow: after `grace` s, the share of steps with the robot behind the person (against their
+      heading) at a centre distance in `band` must reach `fraction`;
+    - accompany: likewise beside them: the sideways offset in `band` (either side), at most
+      `along` m ahead or behind;
+    - lead: the robot reaches its goal with the person within `band[1]` m of it;
+    - join_group: the robot ends within `tolerance` of the group's circle (round the present
+      members' centroid, their mean distance to it as radius) and its centre never went deeper
+      into the circle than that (the o-space)."""
+    kind = task["kind"]
+    if kind == "join_group":
+        return _join_group(traj, task)
+    pid = task["person_id"]
+    if pid not in traj.ped_ids:
+        return {"kind": kind, "met": False, "why": f"person {pid} never present"}
+    j = traj.ped_ids.index(pid)
+    present = traj.present[:, j]
+    rel = traj.robot_xy - np.where(present[:, None], traj.ped_xy[:, j], np.nan)
+    distance = np.linalg.norm(rel, axis=1)
+    if kind == "lead":
+        at_goal = math.inf if goal_step is None else float(np.nan_to_num(distance[goal_step], nan=np.inf))
+        within = np.nan_to_num(distance, nan=np.inf) <= task["band"][1]
+        return {"kind": kind, "met": at_goal <= task["band"][1], "person_distance_at_goal_m": _finite_or_none(at_goal),
+                "max_distance_m": task["band"][1], "within_fraction": float(within.mean())}
+    heading = person_headings(traj.ped_vel[:, j])
+    along = np.einsum("nk,nk->n", rel, heading)
+    across = heading[:, 0] * rel[:, 1] - heading[:, 1] * rel[:, 0]
+    low, high = task["band"]
+    with np.errstate(invalid="ignore"):
+        if kind == "follow":
+            # with no heading yet (the person has not moved) only the distance counts
+            ok = (distance >= low) & (distance <= high) & (np.nan_to_num(along, nan=-1.0) <= 0)
+        else:
+            ok = (np.abs(across) >= low) & (np.abs(across) <= high) & (np.abs(along) <= task["along"])
+    ok &= present
+    scored = traj.t >= traj.t[0] + task["grace"] - 1e-9
+    share = float(ok[scored].mean()) if scored.any() else 0.0
+    return {"kind": kind, "met": share >= task["fraction"], "fraction": share, "required": task["fraction"]}
+
+
+def _join_group(traj: TrajectoryArrays, task: Mapping[str, Any]) -> dict[str, Any]:
+    group, tolerance = task["group"], task["tolerance"]
+    gap = np.full(len(traj.t), np.nan)            # robot's distance to the circle, + outside
+    for k in range(len(traj.t)):
+        members = traj.ped_xy[k, traj.present[k] & (traj.ped_group[k] == group)] if traj.ped_group.size else []
+        if len(members) < 2:
+            continue
+        centre = members.mean(axis=0)
+        radius = float(np.linalg.norm(members - centre, axis=1).mean())
+        gap[k] = float(np.linalg.norm(traj.robot_xy[k] - centre)) - radius
+    if np.isnan(gap).all():
+        return {"kind": "join_group", "met": False, "why": f"group {group} never present"}
+    crossed = bool(np.nanmin(gap) < -tolerance)
+    on_circle = bool(abs(gap[-1]) <= tolerance) if not np.isnan(gap[-1]) else False
+    return {"kind": "join_group", "met": on_circle and not crossed, "end_gap_m": _finite_or_none(gap[-1]),
+            "deepest_m": float(-np.nanmin(gap)), "tolerance_m": tolerance, "crossed_o_space": crossed}
+
+
 def _finite_or_none(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
@@ -205,6 +284,9 @@ def episode_metrics(rows: Sequence[Mapping[str, Any]], spec: EpisodeSpec) -> dic
     goal = np.asarray(spec.goal, float)
     to_goal = np.linalg.norm(full.robot_xy - goal, axis=1)
     at_goal = np.flatnonzero((to_goal <= spec.goal_tolerance) & (full.t <= spec.time_limit + 1e-9))
+    moving_goal = spec.task is not None and spec.task["kind"] in ("follow", "accompany")
+    if moving_goal:
+        at_goal = at_goal[:0]          # no fixed goal: the whole episode is scored
     goal_reached = at_goal.size > 0
     traj = full.head(int(at_goal[0]) + 1) if goal_reached else full
 
@@ -271,6 +353,14 @@ def episode_metrics(rows: Sequence[Mapping[str, Any]], spec: EpisodeSpec) -> dic
         "stalled": _stalled(full, goal, goal_reached),
         "composite_score": (metrics["spl"] + metrics["space_compliance"]) / 2 if success else 0.0,
     })
+    if spec.task is not None:
+        criterion = task_criterion(full, spec.task, int(at_goal[0]) if goal_reached else None)
+        met = criterion["met"] and not collision
+        metrics.update({"success": met, "task_criterion": criterion, "spl": metrics["spl"] if met else 0.0,
+                        "composite_score": (metrics["spl"] + metrics["space_compliance"]) / 2 if met else 0.0})
+        if moving_goal:
+            metrics.update({"spl": None, "stalled": False,
+                            "composite_score": (1.0 + metrics["space_compliance"]) / 2 if met else 0.0})
     metrics.update(latency_metrics(rows))
     return metrics
 

@@ -27,6 +27,9 @@ import numpy as np
 from autospatial_common.files import atomic_write_text, jsonl_text, read_jsonl
 
 
+TASK_CRITERIA = ("follow", "lead", "accompany", "join_group")   # eval.metrics.task_criterion
+
+
 class TrajectoryError(ValueError):
     """A trajectory file or row that does not follow the format."""
 
@@ -40,28 +43,42 @@ class EpisodeSpec:
     time_limit: float
     dt: float
     walls: tuple[tuple[float, float, float, float], ...] = ()
+    # a scene's [task] other than "goal" (info["task"], autospatial_sim/task.py): kind, target
+    # person_id or group and the criterion's numbers; None: reach the goal
+    task: Mapping[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
         data["goal"] = list(self.goal)
         data["walls"] = [list(w) for w in self.walls]
+        if self.task is None:
+            del data["task"]       # goal episodes keep the row they always had
         return data
 
     @classmethod
     def from_info(cls, info: Mapping[str, Any]) -> EpisodeSpec:
         """The facts of the episode from the env's `info` dict after reset."""
-        robot = info["robot"]
-        return cls(goal=(float(robot["goal"][0]), float(robot["goal"][1])),
+        robot, task = info["robot"], info.get("task")
+        # info["robot"]["goal"] is where the robot heads now: a via point, or a goal that moves
+        # with the task; the fixed goal of a goal or lead task is the task's
+        goal = task["goal"] if task and task["kind"] in ("goal", "lead") else robot["goal"]
+        return cls(goal=(float(goal[0]), float(goal[1])),
                    goal_tolerance=float(robot["goal_tolerance"]), time_limit=float(info["time_limit"]),
-                   dt=float(info["dt"]), walls=tuple(tuple(float(v) for v in w) for w in info["walls"]))
+                   dt=float(info["dt"]), walls=tuple(tuple(float(v) for v in w) for w in info["walls"]),
+                   task=dict(task) if task and task["kind"] != "goal" else None)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "episode") -> EpisodeSpec:
         try:
             goal = tuple(float(v) for v in data["goal"])
             walls = tuple(tuple(float(v) for v in w) for w in data.get("walls", ()))
+            task = data.get("task")
+            if task is not None and not (isinstance(task, Mapping) and task.get("kind") in TASK_CRITERIA):
+                raise TrajectoryError(f"{where}: field 'task' must be a table with kind one of "
+                                      f"{', '.join(TASK_CRITERIA)} (got {task!r})")
             spec = cls(goal=goal, goal_tolerance=float(data["goal_tolerance"]),
-                       time_limit=float(data["time_limit"]), dt=float(data["dt"]), walls=walls)
+                       time_limit=float(data["time_limit"]), dt=float(data["dt"]), walls=walls,
+                       task=dict(task) if task is not None else None)
         except KeyError as err:
             raise TrajectoryError(f"{where}: missing field {err.args[0]!r}") from None
         except (TypeError, ValueError) as err:

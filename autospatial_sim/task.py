@@ -1,0 +1,100 @@
+"""Person-relative tasks of a scene's ``[task]`` (follow, lead, accompany, join_group): where the
+robot's goal is at each step, the led person's goal, and when the episode is over.
+
+The goal a policy sees (``observation["goal"]``, ``info["robot"]["goal"]``) moves with the task
+(follow and accompany: from where the person will be LOOKAHEAD_S later at their velocity):
+- follow: ``distance`` behind the target person (behind = against their facing);
+- accompany: ``distance`` to their ``side``;
+- join_group: the free place of the group's circle: on the circle round the members' centroid
+  (their mean distance to it as radius), in the middle of the widest gap between neighbours;
+- lead: the scene's fixed goal; the led person's own goal is kept ``distance`` behind the robot;
+- goal and lead with ``via`` points: each via point in turn until the robot is within
+  VIA_REACHED of it, then the next, then the fixed goal.
+Follow and accompany end when the target person reaches their goal (else at the time limit);
+the others when the robot reaches its goal. Whether the task was done is eval/metrics.py's
+``task_criterion``, from the trajectory. Scenes of kind "goal" never build a tracker.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .crowd import ARRIVAL_DISTANCE, Crowd
+from .scene import TaskSpec
+
+
+# s: follow and accompany aim where the person will be this much later (at their velocity), so a
+# robot chasing its goal ends up beside or behind the person rather than a step late
+LOOKAHEAD_S = 1.0
+VIA_REACHED = 1.0   # m: a via point counts as passed this near (it is a way point, not a stop)
+
+
+class TaskTracker:
+    """The task of one episode, bound to its crowd after reset."""
+
+    def __init__(self, task: TaskSpec, crowd: Crowd, fixed_goal: tuple[float, float]):
+        self.task, self.fixed_goal = task, fixed_goal
+        self.via = [np.asarray(p, float) for p in task.via]
+        if task.kind == "goal":
+            self.index = self.person_id = self.group = None
+            return
+        in_flow = np.flatnonzero(crowd.flow == task.person)
+        self.index = int(in_flow[0])            # the target: the flow's first person
+        self.person_id = int(crowd.ids[self.index])
+        self.group = crowd.groups[self.index]
+        self.members = (np.array([i for i, g in enumerate(crowd.groups) if g == self.group and g is not None])
+                        if task.kind == "join_group" else in_flow[:1])
+
+    def info(self) -> dict:
+        """``info["task"]``: the task's numbers, its target and the fixed goal (``info["robot"]["goal"]``
+        is where the robot heads now), what the metrics recompute the criterion from."""
+        return {**self.task.to_info(), "person_id": self.person_id, "group": self.group,
+                "goal": list(self.fixed_goal), "via": [list(p) for p in self.task.via]}
+
+    def before_crowd_step(self, robot_xy: np.ndarray, robot_yaw: float, crowd: Crowd) -> None:
+        """Lead: the person heads for the place ``distance`` behind the robot."""
+        if self.task.kind == "lead":
+            behind = robot_xy - self.task.distance * np.array([math.cos(robot_yaw), math.sin(robot_yaw)])
+            crowd.steer(self.index, behind)
+
+    def goal(self, crowd: Crowd, robot_xy: np.ndarray) -> tuple[float, float]:
+        """The robot's goal now (world frame)."""
+        kind, i = self.task.kind, self.index
+        if kind in ("goal", "lead"):
+            while self.via and np.hypot(*(self.via[0] - robot_xy)) < VIA_REACHED:
+                self.via.pop(0)
+            return tuple(self.via[0].tolist()) if self.via else self.fixed_goal
+        if kind == "join_group":
+            return tuple(free_place(crowd.positions[self.members], robot_xy).tolist())
+        p = crowd.positions[i] + LOOKAHEAD_S * crowd.velocities[i]
+        heading = np.array([math.cos(crowd.facing[i]), math.sin(crowd.facing[i])])
+        if kind == "follow":
+            return tuple((p - self.task.distance * heading).tolist())
+        left = np.array([-heading[1], heading[0]])
+        sign = 1.0 if self.task.side == "left" else -1.0
+        return tuple((p + sign * self.task.distance * left).tolist())
+
+    def person_arrived(self, crowd: Crowd, arrivals) -> bool:
+        """Follow / accompany: the target has reached their goal (this step's arrivals include a
+        goal that was already replaced by the next one)."""
+        if self.task.kind not in ("follow", "accompany"):
+            return False
+        i = self.index
+        return (any(a.index == i for a in arrivals)
+                or float(np.hypot(*(crowd.goals[i] - crowd.positions[i]))) < ARRIVAL_DISTANCE)
+
+
+def free_place(members: np.ndarray, robot_xy: np.ndarray) -> np.ndarray:
+    """The joining place of a group standing round a circle: on the circle, in the middle of the
+    widest angular gap between neighbours (of equally wide gaps, the one nearest the robot)."""
+    centre = members.mean(axis=0)
+    offsets = members - centre
+    radius = float(np.linalg.norm(offsets, axis=1).mean())
+    angles = np.sort(np.arctan2(offsets[:, 1], offsets[:, 0]))
+    gaps = np.diff(np.append(angles, angles[0] + 2 * math.pi))
+    middles = angles + gaps / 2
+    places = centre + radius * np.column_stack([np.cos(middles), np.sin(middles)])
+    widest = gaps >= gaps.max() - 1e-6
+    near = np.where(widest, np.linalg.norm(places - robot_xy, axis=1), np.inf)
+    return places[int(np.argmin(near))]
