@@ -589,7 +589,7 @@ class SceneInstance:
 
 
 GROUP_SPACING = 0.75  # m between members of a group
-CIRCLE_SPACING = 1.2  # m between neighbours round a circle formation (the free place included)
+CIRCLE_SPACING = 1.4  # m between neighbours round a circle formation (the free place included): a robot in the free place is 0.8 m clear of its neighbours
 
 
 def circle_radius(members: int) -> float:
