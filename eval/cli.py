@@ -12,15 +12,31 @@ from autospatial_common.pool import add_backend_arguments
 EASY_SCENES = "crossing,overtaking,standing_group,walking_group"
 
 
+def _resolve_suite(args: argparse.Namespace) -> None:
+    """--suite: its scenes (--scenes picks among them), its policies and episode count unless given."""
+    if args.suite is None:
+        args.scenes = args.scenes or csv_list(EASY_SCENES)
+        args.policy = args.policy or ["oracle"]
+        args.episodes = args.episodes or 5
+        return
+    from eval.suites import SUITES, suite_scenes
+
+    suite = SUITES[args.suite]
+    args.scenes = suite_scenes(args.suite, args.scenes)
+    args.policy = args.policy or list(suite.policies)
+    args.episodes = args.episodes or suite.episodes
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from eval.aggregate import markdown_tables
     from eval.ci import check_and_report, gates_of
     from eval.runner import evaluate
 
+    _resolve_suite(args)
     gates = gates_of(args)                 # a bad gate is an input error before any episode runs
     data = evaluate(args.policy, args.scenes, args.episodes, args.seed, args.out, record=args.record,
                     workers=args.workers, progress=not args.quiet, time_limit=args.time_limit,
-                    batch=args.batch, backend=args.backend, address=args.address)
+                    batch=args.batch, backend=args.backend, address=args.address, suite=args.suite)
     print(markdown_tables(data["aggregate"]))
     out = Path(args.out)
     print(f"metrics:      {out / 'metrics.json'}")
@@ -60,18 +76,30 @@ def _bench_spatial(args: argparse.Namespace) -> int:
     return 0
 
 
+def _suite_names() -> list[str]:
+    from eval.suites import SUITES
+
+    return list(SUITES)
+
+
 def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate", help="run policies in closed loop over scenes x seeds and score every episode",
         description="Run each policy on each scene for N seeds (headless), write metrics.json, "
         "trajectories/ and report.md to --out. A rerun into the same folder skips finished episodes.")
-    p.add_argument("--policy", type=csv_list, default=["oracle"],
+    p.add_argument("--policy", type=csv_list, default=None,
                    help="comma list of oracle | straight | sfm | vlm:MODEL_DIR | openai:MODEL@BASE_URL (an "
                    "OpenAI-compatible endpoint; key from AUTOSPATIAL_API_KEY or OPENAI_API_KEY), shown side by "
-                   "side (default: oracle)")
-    p.add_argument("--scenes", type=csv_list, default=csv_list(EASY_SCENES),
-                   help=f"comma list of scene names or .toml files (default: {EASY_SCENES})")
-    p.add_argument("--episodes", type=positive_int, default=5, help="seeds per policy and scene (default: 5)")
+                   "side (default: oracle; with --suite: oracle,straight)")
+    p.add_argument("--scenes", type=csv_list, default=None,
+                   help=f"comma list of scene names or .toml files (default: {EASY_SCENES}); with --suite: "
+                   "which of the suite's scenes to run (default: all)")
+    p.add_argument("--suite", choices=sorted(_suite_names()), default=None,
+                   help="a named scenario suite: francis2023 = the 20 scenarios of Francis et al. 2023 "
+                   "(scenes/francis2023/), each with its own success criterion; report.md gets a per-scenario "
+                   "table and a summary plot")
+    p.add_argument("--episodes", type=positive_int, default=None,
+                   help="seeds per policy and scene (default: 5; with --suite: 3)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="first seed; episode k uses seed + k (default: 0)")
     p.add_argument("--out", default="runs/eval", help="evaluation folder (default: runs/eval)")
     p.add_argument("--time-limit", type=positive_float, default=None,

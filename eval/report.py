@@ -1,7 +1,9 @@
 """`report.md` beside an evaluation's metrics.json: the tables and PNG plots.
 
 plots/{metric}.png         per-scene bars, one per policy, with 95% intervals
-plots/paths-{scene}.png    top-down paths of every episode of a scene (rows: policies, columns: seeds)
+plots/paths-{scene}.png    top-down paths of every episode of a scene (rows: policies, columns: seeds;
+                           a scene in a folder, francis2023/x, is named francis2023-x)
+plots/suite-summary.png    with --suite: success and comfort per scenario and policy
 """
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from eval.aggregate import ALL_SCENES, format_cell, markdown_tables
-from eval.results import EvalFolder, load_metrics
+from eval.results import EvalFolder, load_metrics, scene_slug
 from eval.trajectory import TrajectoryArrays, read_trajectory
 
 BAR_METRICS: tuple[tuple[str, str], ...] = (
@@ -24,6 +26,18 @@ BAR_METRICS: tuple[tuple[str, str], ...] = (
 EPISODE_COLUMNS: tuple[str, ...] = ("time_to_goal_s", "path_length_ratio", "min_distance_m",
                                     "space_compliance", "near_misses", "min_ttc_s", "jerk_mean")
 MAX_PATH_COLUMNS = 8       # seeds shown per scene in the path plots
+SUITE_SUMMARY: tuple[tuple[str, str], ...] = (
+    ("success", "success rate (the scenario's own criterion)"),
+    ("space_compliance", "comfort: fraction of steps >= 0.5 m from everyone"),
+)
+SUITE_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("success", "success"), ("collision", "collision"), ("min_distance_m", "min distance (m)"),
+    ("personal_fraction", "personal-zone fraction"), ("space_compliance", "comfort"),
+)
+# the number each task's criterion is judged by (eval.metrics.task_criterion)
+CRITERION_VALUE = {"follow": ("fraction", "time in band"), "accompany": ("fraction", "time beside"),
+                   "lead": ("person_distance_at_goal_m", "person at arrival (m)"),
+                   "join_group": ("end_gap_m", "end off the circle (m)")}
 
 
 def _pyplot():
@@ -38,26 +52,49 @@ def _pyplot():
 def plot_bars(groups: Sequence[Mapping[str, Any]], metric: str, label: str, path: Path) -> None:
     """Grouped bars: scenes along x, one bar per policy, 95% intervals as error bars."""
     plt = _pyplot()
-    policies = list(dict.fromkeys(g["policy"] for g in groups))
-    scenes = list(dict.fromkeys(g["scene"] for g in groups))
+    scenes, policies = _scenes_and_policies(groups)
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(scenes) * max(1, len(policies)) / 2 + 2), 3.2))
+    draw_bars(ax, groups, metric, label)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _scenes_and_policies(groups: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[str]]:
+    return list(dict.fromkeys(g["scene"] for g in groups)), list(dict.fromkeys(g["policy"] for g in groups))
+
+
+def plot_suite_summary(groups: Sequence[Mapping[str, Any]], path: Path, title: str) -> None:
+    """Success and comfort (space compliance) per scenario and policy, one panel each."""
+    plt = _pyplot()
+    scenes, policies = _scenes_and_policies(groups)
+    fig, axes = plt.subplots(2, 1, figsize=(max(6.0, 0.45 * len(scenes) * max(1, len(policies)) + 2), 6.4),
+                             sharex=True)
+    for ax, (metric, label) in zip(axes, SUITE_SUMMARY):
+        draw_bars(ax, groups, metric, label)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def draw_bars(ax: Any, groups: Sequence[Mapping[str, Any]], metric: str, label: str) -> None:
+    """One metric's grouped bars on ``ax`` (scenes along x, a bar per policy, 95% intervals)."""
+    scenes, policies = _scenes_and_policies(groups)
     by = {(g["policy"], g["scene"]): g["metrics"][metric] for g in groups}
     width = 0.8 / len(policies)
-    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(scenes) * max(1, len(policies)) / 2 + 2), 3.2))
     x = np.arange(len(scenes))
     for i, policy in enumerate(policies):
         stats = [by.get((policy, s), {"mean": None, "ci95": None}) for s in scenes]
         means = [np.nan if st["mean"] is None else st["mean"] for st in stats]
         errs = [0.0 if st.get("ci95") is None else st["ci95"] for st in stats]
         ax.bar(x + (i - (len(policies) - 1) / 2) * width, means, width, yerr=errs, capsize=3, label=policy)
-    ax.set_xticks(x, scenes, rotation=20, ha="right")
+    ax.set_xticks(x, [s.rpartition("/")[2] for s in scenes], rotation=20 if len(scenes) < 8 else 50, ha="right")
     ax.set_ylabel(label if len(label) < 30 else metric)
     ax.set_title(label, fontsize=9)
     if metric in ("success", "collision", "space_compliance"):
         ax.set_ylim(0, 1.05)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
 
 
 def draw_episode(ax: Any, traj: TrajectoryArrays, episode: Mapping[str, Any], title: str) -> None:
@@ -119,6 +156,34 @@ def _episode_table(rows: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _suite_table(rows: Sequence[Mapping[str, Any]], groups: Sequence[Mapping[str, Any]]) -> str:
+    """The suite's table: a row per scenario and policy, the main metrics and the task criterion."""
+    head = "| scenario | policy | " + " | ".join(label for _, label in SUITE_COLUMNS) + " | task criterion |"
+    lines = [head, "|---|---|" + "---|" * (len(SUITE_COLUMNS) + 1)]
+    scenes, _ = _scenes_and_policies(groups)
+    for g in sorted(groups, key=lambda g: scenes.index(g["scene"])):   # stable: the policies stay in order
+        cells = [format_cell(g["metrics"][metric]) for metric, _ in SUITE_COLUMNS]
+        mine = [r for r in rows if r["scene"] == g["scene"] and r["policy"] == g["policy"]]
+        lines.append(f"| {g['scene'].rpartition('/')[2]} | {g['policy']} | " + " | ".join(cells)
+                     + f" | {_criterion_cell(mine)} |")
+    return "\n".join(lines)
+
+
+def _criterion_cell(rows: Sequence[Mapping[str, Any]]) -> str:
+    """"kind: met k/n, <its number> mean"; "reach the goal" for scenes without a task."""
+    criteria = [r["metrics"].get("task_criterion") for r in rows]
+    criteria = [c for c in criteria if c]
+    if not criteria:
+        return "reach the goal"
+    kind = criteria[0]["kind"]
+    text = f"{kind}: met {sum(bool(c['met']) for c in criteria)}/{len(criteria)}"
+    key, label = CRITERION_VALUE[kind]
+    values = [c[key] for c in criteria if c.get(key) is not None]
+    if values:
+        text += f", {label} {sum(values) / len(values):.2f}"
+    return text
+
+
 def _timing_table(folder: EvalFolder, rows: Sequence[Mapping[str, Any]]) -> str:
     timings = folder.timings()
     lines = ["| policy | mean decision time (ms) | wall time per episode (s) |", "|---|---|---|"]
@@ -153,6 +218,14 @@ def write_report(folder: str | Path, gates: Sequence[Mapping[str, Any]] | None =
         from eval.gates import markdown_section
 
         parts += [markdown_section(gates)]
+    if cfg.get("suite"):
+        name = "suite-summary.png"
+        plot_suite_summary(per_scene, plots / name, f"suite {cfg['suite']}: success and comfort per scenario")
+        parts += [f"## Suite `{cfg['suite']}`", "",
+                  "One row per scenario and policy. Success is the scenario's own criterion (reach the goal, or "
+                  "its `[task]`: follow, lead, accompany, join_group) without a collision; comfort is the "
+                  "fraction of steps at least 0.5 m from everyone.", "",
+                  _suite_table(rows, per_scene), "", f"![suite summary](plots/{name})", ""]
     parts += ["## Plots", ""]
     for metric, label in BAR_METRICS:
         name = f"{metric}.png"
@@ -162,7 +235,7 @@ def write_report(folder: str | Path, gates: Sequence[Mapping[str, Any]] | None =
     for scene in cfg["scenes"]:
         scene_rows = [r for r in rows if r["scene"] == scene]
         if scene_rows:
-            name = f"paths-{scene}.png"
+            name = f"paths-{scene_slug(scene)}.png"
             plot_paths(ev.root, scene_rows, scene, plots / name)
             parts.append(f"![{scene} paths](plots/{name})")
     parts += ["", "## Episodes", "", _episode_table(rows), "",

@@ -125,8 +125,11 @@ def lockstep_groups(jobs: Sequence[EpisodeJob], batch: int) -> list[list[Episode
 def evaluate(policies: Sequence[str], scenes: Sequence[str], episodes: int, seed: int, out: str | Path,
              record: bool = False, workers: int = 1, progress: bool = True,
              time_limit: float | None = None, batch: int = 1, backend: str = "local",
-             address: str | None = None) -> dict[str, Any]:
+             address: str | None = None, suite: str | None = None) -> dict[str, Any]:
     """Run (or complete) an evaluation and write `metrics.json`; returns its content.
+
+    ``suite``: the name of the scenario suite the scenes are (eval/suites.py), kept in the
+    config so that the report adds the suite's per-scenario table and summary plot.
 
     ``batch``: run up to this many episodes of a policy in lockstep in one worker, their
     decisions taken as one batch (one ``generate`` for a local VLM, concurrent requests for an
@@ -155,6 +158,8 @@ def evaluate(policies: Sequence[str], scenes: Sequence[str], episodes: int, seed
     folder.root.mkdir(parents=True, exist_ok=True)
     config = {"policies": list(policies), "policy_names": list(dict.fromkeys(j.policy_name for j in jobs)),
               "scenes": list(scenes), "episodes": episodes, "seed": seed, "time_limit": time_limit}
+    if suite is not None:
+        config["suite"] = suite
     # one run at a time per folder: two runs with different jobs would interleave rows and trajectories
     with FolderLock(folder.root):
         done = _finish_jobs(folder, jobs, record, workers, progress, batch, backend, address)
