@@ -5,6 +5,7 @@ x forward, y left.
 """
 from __future__ import annotations
 
+import math
 
 import numpy as np
 
@@ -76,3 +77,23 @@ def rate_limit(current, target, max_rate: float | None, dt: float):
 
 __all__ = ["box_segments", "closest_points_on_segments", "point_segment_distance", "rate_limit", "rotation_2d", "vectors_to_robot",
            "world_to_robot", "wrap_angle"]
+
+
+def circle_through(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """The circle people stand round: (centre, radius) fitted to (k, 2) points by least squares
+    (exact through three). Two points, or points on a line: their centroid and mean distance
+    to it. Not the centroid in general: three people of a four-place circle have theirs off centre."""
+    points = np.asarray(points, float)
+    centroid = points.mean(axis=0)
+    fallback = centroid, float(np.linalg.norm(points - centroid, axis=1).mean())
+    if len(points) < 3:
+        return fallback
+    local = points - centroid                      # conditioning: fit about the centroid
+    a = np.column_stack([2 * local, np.ones(len(points))])
+    solution, _, rank, _ = np.linalg.lstsq(a, (local * local).sum(axis=1), rcond=None)
+    centre = solution[:2]
+    radius_sq = solution[2] + centre @ centre
+    spread = float(np.abs(local).max())
+    if rank < 3 or radius_sq <= 0 or radius_sq > (10 * spread) ** 2:   # (nearly) on a line
+        return fallback
+    return centroid + centre, float(math.sqrt(radius_sq))

@@ -5,8 +5,8 @@ The goal a policy sees (``observation["goal"]``, ``info["robot"]["goal"]``) move
 (follow and accompany: from where the person will be LOOKAHEAD_S later at their velocity):
 - follow: ``distance`` behind the target person (behind = against their facing);
 - accompany: ``distance`` to their ``side``;
-- join_group: the free place of the group's circle: on the circle round the members' centroid
-  (their mean distance to it as radius), in the middle of the widest gap between neighbours;
+- join_group: the free place of the group's circle (`circle_through` the members), in the
+  middle of the widest gap between neighbours;
 - lead: the scene's fixed goal; the led person's own goal is kept ``distance`` behind the robot;
 - goal and lead with ``via`` points: each via point in turn until the robot is within
   VIA_REACHED of it, then the next, then the fixed goal.
@@ -19,6 +19,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from autospatial_common.geometry import circle_through
 
 from .crowd import ARRIVAL_DISTANCE, Crowd
 from .scene import TaskSpec
@@ -88,9 +90,8 @@ class TaskTracker:
 def free_place(members: np.ndarray, robot_xy: np.ndarray) -> np.ndarray:
     """The joining place of a group standing round a circle: on the circle, in the middle of the
     widest angular gap between neighbours (of equally wide gaps, the one nearest the robot)."""
-    centre = members.mean(axis=0)
+    centre, radius = circle_through(members)
     offsets = members - centre
-    radius = float(np.linalg.norm(offsets, axis=1).mean())
     angles = np.sort(np.arctan2(offsets[:, 1], offsets[:, 0]))
     gaps = np.diff(np.append(angles, angles[0] + 2 * math.pi))
     middles = angles + gaps / 2

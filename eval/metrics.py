@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from autospatial_common.geometry import point_segment_distance
+from autospatial_common.geometry import circle_through, point_segment_distance
 
 from eval.trajectory import EpisodeSpec, TrajectoryArrays
 
@@ -222,9 +222,9 @@ def task_criterion(traj: TrajectoryArrays, task: Mapping[str, Any], goal_step: i
     - accompany: likewise beside them: the sideways offset in `band` (either side), at most
       `along` m ahead or behind;
     - lead: the robot reaches its goal with the person within `band[1]` m of it;
-    - join_group: the robot ends within `tolerance` of the group's circle (round the present
-      members' centroid, their mean distance to it as radius) and its centre never went deeper
-      into the circle than that (the o-space)."""
+    - join_group: the robot ends within `tolerance` of the group's circle (the one through the
+      present members, autospatial_common.geometry.circle_through) and its centre never went
+      deeper into the circle than that (the o-space)."""
     kind = task["kind"]
     if kind == "join_group":
         return _join_group(traj, task)
@@ -263,15 +263,14 @@ def _join_group(traj: TrajectoryArrays, task: Mapping[str, Any]) -> dict[str, An
         members = traj.ped_xy[k, traj.present[k] & (traj.ped_group[k] == group)] if traj.ped_group.size else []
         if len(members) < 2:
             continue
-        centre = members.mean(axis=0)
-        radius = float(np.linalg.norm(members - centre, axis=1).mean())
+        centre, radius = circle_through(members)
         gap[k] = float(np.linalg.norm(traj.robot_xy[k] - centre)) - radius
     if np.isnan(gap).all():
         return {"kind": "join_group", "met": False, "why": f"group {group} never present"}
     crossed = bool(np.nanmin(gap) < -tolerance)
     on_circle = bool(abs(gap[-1]) <= tolerance) if not np.isnan(gap[-1]) else False
     return {"kind": "join_group", "met": on_circle and not crossed, "end_gap_m": _finite_or_none(gap[-1]),
-            "deepest_m": float(-np.nanmin(gap)), "tolerance_m": tolerance, "crossed_o_space": crossed}
+            "deepest_inside_m": float(-np.nanmin(gap)), "tolerance_m": tolerance, "crossed_o_space": crossed}
 
 
 def _finite_or_none(x: float) -> float | None:
