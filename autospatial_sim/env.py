@@ -145,7 +145,7 @@ class SocialNavEnv(gym.Env):
         before = math.hypot(gx - self.robot.x, gy - self.robot.y)
         self.robot.step(v, omega, self.dt)
         if self.task:
-            self.task.before_crowd_step(self.robot.xy, self.robot.yaw, self.crowd)
+            self.task.before_crowd_step(self.robot.xy, self.robot.yaw, self.goal, self.crowd)
         with np.errstate(divide="ignore", invalid="ignore"):  # the library divides by zero speeds
             arrivals = self.crowd.step(self.robot.xy, self.robot.velocity)
         if self.world:

@@ -7,7 +7,8 @@ The goal a policy sees (``observation["goal"]``, ``info["robot"]["goal"]``) move
 - accompany: ``distance`` to their ``side``;
 - join_group: the free place of the group's circle (`circle_through` the members), in the
   middle of the widest gap between neighbours;
-- lead: the scene's fixed goal; the led person's own goal is kept ``distance`` behind the robot;
+- lead: the scene's fixed goal; the led person's own goal is kept ``distance`` behind the robot
+  (on the far side from the robot's goal);
 - goal and lead with ``via`` points: each via point in turn until the robot is within
   VIA_REACHED of it, then the next, then the fixed goal.
 Follow and accompany end when the target person reaches their goal (else at the time limit);
@@ -54,11 +55,15 @@ class TaskTracker:
         return {**self.task.to_info(), "person_id": self.person_id, "group": self.group,
                 "goal": list(self.fixed_goal), "via": [list(p) for p in self.task.via]}
 
-    def before_crowd_step(self, robot_xy: np.ndarray, robot_yaw: float, crowd: Crowd) -> None:
-        """Lead: the person heads for the place ``distance`` behind the robot."""
+    def before_crowd_step(self, robot_xy: np.ndarray, robot_yaw: float, goal, crowd: Crowd) -> None:
+        """Lead: the person heads for the place ``distance`` behind the robot on its way to its
+        (current) goal; behind its back, not its heading, so that a robot turning near the goal
+        never sends the person onto it."""
         if self.task.kind == "lead":
-            behind = robot_xy - self.task.distance * np.array([math.cos(robot_yaw), math.sin(robot_yaw)])
-            crowd.steer(self.index, behind)
+            way = np.asarray(goal, float) - robot_xy
+            length = float(np.hypot(*way))
+            ahead = way / length if length > 1e-6 else np.array([math.cos(robot_yaw), math.sin(robot_yaw)])
+            crowd.steer(self.index, robot_xy - self.task.distance * ahead)
 
     def goal(self, crowd: Crowd, robot_xy: np.ndarray) -> tuple[float, float]:
         """The robot's goal now (world frame)."""

@@ -240,8 +240,9 @@ def test_the_led_person_heads_for_the_place_behind_the_robot():
     for _ in range(30):
         env.step([0.8, 0.0])
     i = env.task.index
-    behind = env.robot.xy - env.scene.task.distance * np.array([math.cos(env.robot.yaw), math.sin(env.robot.yaw)])
-    assert env.crowd.goals[i] == pytest.approx(behind, abs=0.25)     # one step's drive of the robot
+    way = np.array(env.goal) - env.robot.xy
+    behind = env.robot.xy - env.scene.task.distance * way / np.linalg.norm(way)   # its back to the goal
+    assert env.crowd.goals[i] == pytest.approx(behind, abs=1e-9)
     assert np.linalg.norm(env.crowd.positions[i] - env.robot.xy) < 3.0     # and keeps up
     env.close()
 
