@@ -46,9 +46,10 @@ class SocialNavEnv(gym.Env):
     **Episode end**: terminated on a collision (surface distance < 0 to a pedestrian or a wall) or
     on reaching the goal (within ``goal_tolerance``); truncated at the scene's time limit.
 
-    **Tasks**: a scene's ``[task]`` other than "goal" (follow, lead, accompany, join_group) moves
-    the goal with the task and adds ``info["task"]`` (autospatial_sim/task.py); follow and
-    accompany end (``goal_reached``) when the target person reaches their goal, not the robot.
+    **Tasks**: a scene's ``[task]`` other than "goal" (follow, lead, accompany, join_group), or
+    one with via points, moves the goal with the task and adds ``info["task"]``
+    (autospatial_sim/task.py); follow and accompany end (``goal_reached``) when the target person
+    reaches their goal, not the robot; a via point is passed, never "reached".
 
     **info** (every reset and step): the ground truth of the frame, docs/ARCHITECTURE.md.
     """

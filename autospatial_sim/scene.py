@@ -589,7 +589,9 @@ class SceneInstance:
 
 
 GROUP_SPACING = 0.75  # m between members of a group
-CIRCLE_SPACING = 1.4  # m between neighbours round a circle formation (the free place included): a robot in the free place is 0.8 m clear of its neighbours
+# m between neighbours round a circle formation (the free place included): a robot in the free
+# place is 0.8 m clear of its neighbours, outside the oracle's 0.6 m comfort distance
+CIRCLE_SPACING = 1.4
 
 
 def circle_radius(members: int) -> float:
@@ -646,7 +648,10 @@ def sample_scene(spec: SceneSpec, rng: np.random.Generator) -> SceneInstance:
             if flow.formation == "circle":
                 anchor = sample_point(rng, flow.start, taken, spec, clearance + 2 * circle_radius(size))
                 for pos in circle_places(anchor, size, start):
-                    inst.pedestrians.append(PedestrianStart(pos, pos.copy(), 0.0, next_group, f_index, True))
+                    # a goal a millimetre towards the centre: standing still, they face it (the
+                    # crowd turns people towards their goal), as an F-formation does
+                    inward = (anchor - pos) / np.linalg.norm(anchor - pos)
+                    inst.pedestrians.append(PedestrianStart(pos, pos + 1e-3 * inward, 0.0, next_group, f_index, True))
                     taken.append(pos)
                 next_group += 1
                 continue
