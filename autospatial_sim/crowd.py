@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .scene import SceneInstance, sample_point, uniform_point
+from .scene import PROFILE_NAMES, SceneInstance, sample_point, uniform_point
 from .socialforce import MAX_SPEED_MULTIPLIER, THETA_SETTLED, SocialForce
 
 _psf = None
@@ -58,12 +58,42 @@ ROBOT_LOOKAHEAD = 1.0        # s: people avoid where the robot is heading, not o
 FACING_MIN_SPEED = 0.1       # m/s; slower pedestrians keep their last facing
 
 
+@dataclass(frozen=True)
+class BehaviourProfile:
+    """How one kind of pedestrian reacts to the robot: multipliers of the robot's repulsion and
+    of the preferred speed, and (`goal`) whether the robot decides where they walk. The table is
+    `PROFILES`; scenes/README.md documents it for scene authors."""
+    strength: float = 1.0     # x ROBOT_REPULSION
+    decay_range: float = 1.0  # x ROBOT_REPULSION_RANGE
+    lookahead: float = 1.0    # x ROBOT_LOOKAHEAD (0: reacts to where the robot is, not where it heads)
+    speed: float = 1.0        # x the flow's preferred speed, always
+    flee_speed: float = 1.0   # x the preferred speed while the robot is within FLEE_DISTANCE
+    goal: str = "flow"        # "flow": the flow's regions; "watch": WATCH_DISTANCE from the robot;
+                              # "block": BLOCK_AHEAD in front of the robot, on its heading
+
+
+PROFILES = {
+    "regular": BehaviourProfile(),
+    "impassive": BehaviourProfile(strength=0.0),
+    "curious": BehaviourProfile(goal="watch"),
+    "scared": BehaviourProfile(strength=3.0, decay_range=2.5, lookahead=2.0, flee_speed=1.5),
+    "threatening": BehaviourProfile(strength=0.25, decay_range=0.5, goal="block"),
+    "distracted": BehaviourProfile(strength=0.6, decay_range=0.5, lookahead=0.0, speed=0.7),
+}
+assert tuple(PROFILES) == PROFILE_NAMES  # the scene schema checks names against PROFILE_NAMES
+WATCH_DISTANCE = 2.0   # m from the robot's centre where a curious pedestrian stands and watches
+BLOCK_AHEAD = 1.5      # m ahead of the robot where a threatening pedestrian steps
+FLEE_DISTANCE = 4.0    # m (centre distance) within which a scared pedestrian walks faster
+HEADING_MIN_SPEED = 0.05  # m/s; a slower robot keeps its last heading (where "ahead" is)
+
+
 class RobotRepulsion:
     """How pedestrians react to the robot, as one more social force (after the model's own).
 
     An elliptical repulsion (after Helbing's social force): the ellipse has the robot's relative
     displacement over the look-ahead as its axis, so a robot driving at someone is avoided early
-    and one driving away barely at all. Half strength for a robot behind the pedestrian.
+    and one driving away barely at all. Half strength for a robot behind the pedestrian. Each
+    pedestrian's strength, range and look-ahead come from their behaviour profile.
     """
 
     def __init__(self, crowd: "Crowd"):
@@ -71,27 +101,35 @@ class RobotRepulsion:
 
     def get_force(self) -> np.ndarray:
         c = self.crowd
-        return robot_repulsion(c.positions, c.velocities, c.robot_xy, c.robot_velocity, c.radius + c.robot_radius)
+        return _robot_repulsion(c.positions, c.velocities, np.asarray(c.robot_xy, float),
+                                np.asarray(c.robot_velocity, float), c.contact, c.repulsion_strength,
+                                c.repulsion_range, c.lookahead)
 
 
 def robot_repulsion(positions: np.ndarray, velocities: np.ndarray, robot_xy, robot_velocity,
-                    contact) -> np.ndarray:
+                    contact, strength=ROBOT_REPULSION, decay_range=ROBOT_REPULSION_RANGE,
+                    lookahead=ROBOT_LOOKAHEAD) -> np.ndarray:
     """(n, 2) the robot's repulsion (m/s^2) on pedestrians at ``positions`` moving at
-    ``velocities``; ``contact``: the surface-contact centre distance, one or per pedestrian. The
-    one implementation: the crowd applies it, the metrics measure it from trajectories."""
-    contact = np.broadcast_to(np.asarray(contact, float), (len(positions),))
+    ``velocities``; ``contact``: the surface-contact centre distance, one or per pedestrian;
+    ``strength``, ``decay_range``, ``lookahead``: one or per pedestrian (their profiles). The one
+    implementation: the crowd applies it, the metrics measure it from trajectories."""
+    n = len(positions)
+
+    def per_person(value):
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(value, float), (n,)))
+
     return _robot_repulsion(np.ascontiguousarray(positions, float), np.ascontiguousarray(velocities, float),
                             np.asarray(robot_xy, float), np.asarray(robot_velocity, float),
-                            np.ascontiguousarray(contact))
+                            per_person(contact), per_person(strength), per_person(decay_range), per_person(lookahead))
 
 
 @njit(cache=True)
-def _robot_repulsion(pos, vel, robot_xy, robot_vel, contact):
+def _robot_repulsion(pos, vel, robot_xy, robot_vel, contact, strength, decay_range, lookahead):
     force = np.zeros((len(pos), 2))
     for i in range(len(pos)):
         dx, dy = pos[i, 0] - robot_xy[0], pos[i, 1] - robot_xy[1]
-        yx = (robot_vel[0] - vel[i, 0]) * ROBOT_LOOKAHEAD  # relative displacement over the look-ahead
-        yy = (robot_vel[1] - vel[i, 1]) * ROBOT_LOOKAHEAD
+        yx = (robot_vel[0] - vel[i, 0]) * lookahead[i]  # relative displacement over the look-ahead
+        yy = (robot_vel[1] - vel[i, 1]) * lookahead[i]
         nd = math.hypot(dx, dy) + 1e-9
         ndm = math.hypot(dx - yx, dy - yy) + 1e-9
         b = 0.5 * math.sqrt(max((nd + ndm) ** 2 - yx * yx - yy * yy, 0.0))  # semi-minor axis
@@ -99,7 +137,7 @@ def _robot_repulsion(pos, vel, robot_xy, robot_vel, contact):
         nu = math.hypot(ux, uy) + 1e-9
         speed = math.hypot(vel[i, 0], vel[i, 1])
         behind = vel[i, 0] * dx + vel[i, 1] * dy > 0.17 * nd * speed  # robot outside ~200 deg of view
-        weight = (0.5 if behind else 1.0) * ROBOT_REPULSION * math.exp(-max(b - contact[i], 0.0) / ROBOT_REPULSION_RANGE)
+        weight = (0.5 if behind else 1.0) * strength[i] * math.exp(-max(b - contact[i], 0.0) / decay_range[i])
         force[i, 0] = ux / nu * weight
         force[i, 1] = uy / nu * weight
     return force
@@ -153,7 +191,8 @@ class Crowd:
 
         pos = np.array([s.position for s in starts], float).reshape(-1, 2)
         goal = np.array([s.goal for s in starts], float).reshape(-1, 2)
-        speed = np.array([0.0 if s.standing else s.speed for s in starts])
+        self._set_up_profiles()
+        speed = np.array([0.0 if s.standing else s.speed for s in starts]) * self._speed_factor
         self.preferred = speed
         direction = goal - pos
         norm = np.linalg.norm(direction, axis=1, keepdims=True)
@@ -176,6 +215,42 @@ class Crowd:
         self.speeds = np.sqrt((self.velocities * self.velocities).sum(axis=1))
         heading = self.goals - self.positions  # people first face where they are going
         self.facing = np.arctan2(heading[:, 1], heading[:, 0])
+        self._robot_heading = np.array([math.cos(instance.robot_yaw), math.sin(instance.robot_yaw)])
+        if len(self._watching) or len(self._blocking):
+            self._steer_by_robot()  # their first step already heads for the robot
+
+    def _set_up_profiles(self) -> None:
+        """Per-pedestrian parameters from each flow's behaviour profile (`PROFILES`). A scene of
+        regular people only gets the module constants in every slot: the same arithmetic, so the
+        same trajectories bit for bit, and none of the per-step profile work below."""
+        profiles = [PROFILES[self.spec.flows[f].profile] for f in self.flow.tolist()]
+        self.profiles = [self.spec.flows[f].profile for f in self.flow.tolist()]
+        self.contact = np.full(len(profiles), self.radius + self.robot_radius)
+        self.repulsion_strength = np.array([ROBOT_REPULSION * p.strength for p in profiles])
+        self.repulsion_range = np.array([ROBOT_REPULSION_RANGE * p.decay_range for p in profiles])
+        self.lookahead = np.array([ROBOT_LOOKAHEAD * p.lookahead for p in profiles])
+        self._speed_factor = np.array([p.speed for p in profiles])
+        self._flee_factor = np.array([p.flee_speed for p in profiles])
+        self._fleeing = np.flatnonzero(self._flee_factor != 1.0)
+        self._watching = np.flatnonzero([p.goal == "watch" for p in profiles])
+        self._blocking = np.flatnonzero([p.goal == "block" for p in profiles])
+        # people whose goal the robot sets never arrive at a flow goal (no turning round, no replacing)
+        self._robot_led = np.zeros(len(profiles), bool)
+        self._robot_led[self._watching] = self._robot_led[self._blocking] = True
+
+    def _steer_by_robot(self) -> None:
+        """Goals and speeds that follow the robot, before each step (only for the profiles that need it)."""
+        robot = np.asarray(self.robot_xy, float)
+        if len(self._watching):
+            away = self.positions[self._watching] - robot
+            dist = np.maximum(np.linalg.norm(away, axis=1, keepdims=True), 1e-9)
+            self.goals[self._watching] = robot + away / dist * WATCH_DISTANCE
+        if len(self._blocking):
+            self.goals[self._blocking] = robot + self._robot_heading * BLOCK_AHEAD
+        if len(self._fleeing):
+            near = np.linalg.norm(self.positions[self._fleeing] - robot, axis=1) < FLEE_DISTANCE
+            factor = np.where(near, self._flee_factor[self._fleeing], 1.0)
+            self.sim.set_speeds(self._fleeing, self.preferred[self._fleeing] * factor)
 
     @property
     def n(self) -> int:
@@ -189,12 +264,25 @@ class Crowd:
 
     def step(self, robot_xy: np.ndarray, robot_velocity: np.ndarray) -> list[Arrival]:
         self.robot_xy, self.robot_velocity = robot_xy, robot_velocity  # read by RobotRepulsion
+        steered = len(self._watching) or len(self._blocking) or len(self._fleeing)
+        if steered:
+            vx, vy = float(robot_velocity[0]), float(robot_velocity[1])
+            if math.hypot(vx, vy) > HEADING_MIN_SPEED:
+                self._robot_heading = np.array([vx, vy]) / math.hypot(vx, vy)
+            self._steer_by_robot()
         self.sim.step()
         if self.sim.state is not self._state:
             self._bind_views()
         self.t += self.dt
         arrived = _after_step(self.positions, self.velocities, self.goals, self.dt, self.speeds, self.walked,
                               self.facing, self._reached)
+        if len(self._watching):  # a curious pedestrian standing still faces the robot it watches
+            still = self._watching[self.speeds[self._watching] <= FACING_MIN_SPEED]
+            to_robot = np.asarray(robot_xy, float) - self.positions[still]
+            self.facing[still] = np.arctan2(to_robot[:, 1], to_robot[:, 0])
+        if steered:
+            self._reached &= ~self._robot_led
+            arrived = bool(self._reached.any())
         return self._handle_arrivals() if arrived and self.spec.on_goal != "stop" else []
 
     @property
@@ -270,6 +358,12 @@ class PySocialForce:
     def state(self) -> np.ndarray:
         return self.simulator.peds.state
 
+    def set_speeds(self, index: np.ndarray, speeds: np.ndarray) -> None:
+        """New preferred speeds for pedestrians `index` from this step on (the module doc's scaling)."""
+        peds = self.simulator.peds
+        peds.initial_speeds[index] = speeds / peds.max_speed_multiplier
+        peds.max_speeds[index] = speeds
+
     def step(self) -> None:
         self.simulator.step_once()
         # the library keeps a copy of every state; drop it so long episodes stay flat in memory
@@ -316,6 +410,11 @@ class SocialForceBackend:
         self.model = SocialForce(state, groups, segments, dt, speed / MAX_SPEED_MULTIPLIER, speed)
         self.state = self.model.state
         self.robot = robot
+
+    def set_speeds(self, index: np.ndarray, speeds: np.ndarray) -> None:
+        """New preferred speeds for pedestrians `index` from this step on, as `PySocialForce.set_speeds`."""
+        self.model.initial_speeds[index] = speeds / MAX_SPEED_MULTIPLIER
+        self.model.max_speeds[index] = speeds
 
     def step(self) -> None:
         self.model.step(self.robot.get_force() if self.robot is not None else None)

@@ -198,9 +198,9 @@ class SocialNavEnv(gym.Env):
             visible = self.world.visible_fractions(T_wc, crowd.positions)
         radius = crowd.radius
         pedestrians = [{"id": i, "position": p, "velocity": v, "bbox": b, "visible_fraction": f, "group": g,
-                        "radius": radius, "world_position": wp, "world_velocity": wv}
-                       for i, (p, v, wp, wv), b, f, g in zip(crowd.ids.tolist(), table.tolist(), boxes,
-                                                             visible.tolist(), crowd.groups)]
+                        "radius": radius, "world_position": wp, "world_velocity": wv, "profile": kind}
+                       for i, (p, v, wp, wv), b, f, g, kind in zip(crowd.ids.tolist(), table.tolist(), boxes,
+                                                                   visible.tolist(), crowd.groups, crowd.profiles)]
         info: dict[str, Any] = {
             "t": round(self.t, 9), "step": self.steps, "dt": self.dt, "scene": self.scene.name,
             "episode_id": self.episode_id,

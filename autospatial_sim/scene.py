@@ -88,6 +88,8 @@ def _one_of(*choices):
 
 
 NUM = (int, float)
+# how a flow's people react to the robot; the parameters are autospatial_sim/crowd.py's PROFILES
+PROFILE_NAMES = ("regular", "impassive", "curious", "scared", "threatening", "distracted")
 CROWD_BACKENDS = ("fast", "pysocialforce")  # the compiled social force model, or the library itself
 SCENE_FIELDS = {
     "name": (str, REQUIRED, None),
@@ -130,6 +132,7 @@ FLOW_FIELDS = {
     "group": (bool, False, None),
     "standing": (bool, False, None),
     "dwell": (list, [0.0, 0.0], lambda v: _range(v) or (None if v[0] >= 0 else "must be >= 0 s")),
+    "profile": (str, "regular", _one_of(*PROFILE_NAMES)),
 }
 WALL_FIELDS = {"segment": (list, REQUIRED, _segment), "height": (NUM, 2.0, _at_most(100.0, "m")),
                "thickness": (NUM, 0.1, _at_most(10.0, "m"))}
@@ -247,6 +250,7 @@ class FlowSpec:
     group: bool
     standing: bool
     dwell: tuple[float, float] = (0.0, 0.0)  # seconds standing at each goal before the next (new_goal)
+    profile: str = "regular"                  # behaviour profile (crowd.PROFILES)
 
 
 @dataclass(frozen=True)
@@ -321,7 +325,8 @@ def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
         flows.append(FlowSpec(
             count=f["count"], start=tuple(map(tuple, f["start"])),
             goal=tuple(map(tuple, f["goal"])) if f["goal"] else None,
-            speed=tuple(f["speed"]), group=f["group"], standing=f["standing"], dwell=tuple(f["dwell"])))
+            speed=tuple(f["speed"]), group=f["group"], standing=f["standing"], dwell=tuple(f["dwell"]),
+            profile=f["profile"]))
     walls = [_read_table(w, WALL_FIELDS, f"walls[{i}]", source) for i, w in enumerate(top["walls"])]
     props = [_read_prop(p, f"props[{i}]", source) for i, p in enumerate(top["props"])]
     world = _read_table(top["world"], WORLD_FIELDS, "world", source)
