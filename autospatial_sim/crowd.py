@@ -169,6 +169,8 @@ class Arrival:
 class Crowd:
     """N pedestrians; with `react_to_robot` they also feel `RobotRepulsion`."""
 
+    present = None  # everyone is always there (a replay's slots may be empty: replay.ReplayCrowd)
+
     def __init__(self, instance: SceneInstance, dt: float, rng: np.random.Generator):
         spec = instance.spec
         self.spec, self.rng, self.dt = spec, rng, dt

@@ -15,6 +15,7 @@ from autospatial_common.geometry import point_segment_distance
 
 from .camera import CameraConfig, camera_in_world
 from .crowd import Crowd
+from .replay import ReplayCrowd
 from .renderer import WorldRenderer
 from .robot import Robot
 from .scene import CROWD_BACKENDS, SceneSpec, load_scene, sample_scene
@@ -104,7 +105,7 @@ class SocialNavEnv(gym.Env):
         instance = sample_scene(self.scene, rng)
         self.robot = Robot(self.scene.robot, *instance.robot_start, instance.robot_yaw)
         self.goal = tuple(instance.robot_goal.tolist())  # floats: read on every step
-        self.crowd = Crowd(instance, self.dt, rng)
+        self.crowd = (ReplayCrowd if self.scene.replay is not None else Crowd)(instance, self.dt, rng)
         # looks (clothes, heights) get their own stream, drawn whether or not there is a camera,
         # so turning the camera on never changes how the episode unfolds
         self._looks_rng = np.random.default_rng(int(rng.integers(2**63)))
@@ -116,7 +117,8 @@ class SocialNavEnv(gym.Env):
             self._seed, self._episode = seed, 0
         else:
             self._episode += 1
-        self.episode_id = f"{self.scene.name}-s{self._seed}-e{self._episode}"
+        # a scene in a folder (replay/biwi_eth) gives a file-name-safe id: ids name output files
+        self.episode_id = f"{self.scene.name.replace('/', '-')}-s{self._seed}-e{self._episode}"
         events = {"collision": False, "collisions": [], "goal_reached": False, "timeout": False}
         self._needs_reset = False
         return self._observe(events, self._pedestrian_table()[0])
@@ -201,6 +203,8 @@ class SocialNavEnv(gym.Env):
                         "radius": radius, "world_position": wp, "world_velocity": wv, "profile": kind}
                        for i, (p, v, wp, wv), b, f, g, kind in zip(crowd.ids.tolist(), table.tolist(), boxes,
                                                                    visible.tolist(), crowd.groups, crowd.profiles)]
+        if crowd.present is not None:  # a replay's empty slots are nobody
+            pedestrians = [p for p, here in zip(pedestrians, crowd.present.tolist()) if here]
         info: dict[str, Any] = {
             "t": round(self.t, 9), "step": self.steps, "dt": self.dt, "scene": self.scene.name,
             "episode_id": self.episode_id,

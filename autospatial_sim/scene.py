@@ -12,11 +12,13 @@ from typing import Any
 
 import numpy as np
 
+from autospatial_common.eth_ucy import resolve_file
 from autospatial_common.geometry import box_segments, point_segment_distance, rotation_2d
 from autospatial_common.files import read_text
 from autospatial_common.limits import INFO_KEYS as LIMIT_KEYS, RobotLimits
 
 from .materials import GROUND_MATERIALS, WALL_MATERIALS
+from .recording import load_recording
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 
@@ -97,11 +99,19 @@ SCENE_FIELDS = {
     "time_limit": (NUM, 40.0, _at_most(3600.0, "s")),
     "dt": (NUM, 0.2, lambda v: None if 0.01 <= v <= 1.0 else "must be in [0.01, 1.0] s"),
     "robot": (dict, REQUIRED, None),
-    "pedestrians": (dict, REQUIRED, None),
+    "pedestrians": (dict, None, None),   # required, except in a replay scene
     "walls": (list, [], None),
     "props": (list, [], None),
     "world": (dict, {}, None),
     "scatter": (dict, {}, None),
+    "replay": (dict, None, None),
+}
+# people taken from a recording (autospatial_sim/recording.py, replay.py); scenes/README.md
+REPLAY_FIELDS = {
+    "file": (str, REQUIRED, lambda v: None if v.strip() else "must name a file"),
+    "reactive": (bool, False, None),
+    "reactive_radius": (NUM, 2.0, _at_most(20.0, "m")),
+    "start_time": (list, [0.0, 0.0], lambda v: _range(v) or (None if v[0] >= 0 else "must be >= 0 s")),
 }
 ROBOT_FIELDS = {
     "start": (list, REQUIRED, _point),
@@ -254,6 +264,14 @@ class FlowSpec:
 
 
 @dataclass(frozen=True)
+class ReplaySpec:
+    file: str                          # the recording, resolved to a path
+    reactive: bool                     # people switch to the social force model near the robot
+    reactive_radius: float             # m, centre distance to the robot that switches them
+    start_time: tuple[float, float]    # s into the recording where an episode starts, drawn per seed
+
+
+@dataclass(frozen=True)
 class SceneSpec:
     name: str
     description: str
@@ -272,6 +290,7 @@ class SceneSpec:
     source: str = ""
     crowd_backend: str = "fast"  # [pedestrians] crowd_backend, see autospatial_sim/crowd.py
     world: dict = field(default_factory=lambda: dict(WORLD_DEFAULTS))
+    replay: ReplaySpec | None = None   # [replay]: the people come from a recording, not from flows
 
     @property
     def obstacle_segments(self) -> np.ndarray:
@@ -315,8 +334,25 @@ def prop_segments(prop: dict) -> np.ndarray:
 def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
     """Validate the parsed TOML of one scene."""
     top = _read_table(data, SCENE_FIELDS, "", source)
-    robot = _read_table(top["robot"], ROBOT_FIELDS, "robot", source)
-    peds = _read_table(top["pedestrians"], PEDESTRIAN_FIELDS, "pedestrians", source)
+    replay = _read_replay(top["replay"], source) if top["replay"] is not None else None
+    if replay is None and top["pedestrians"] is None:
+        raise SceneError(f"{source}: missing field 'pedestrians'")
+    robot_fields, pedestrian_fields = ROBOT_FIELDS, PEDESTRIAN_FIELDS
+    if replay is not None:  # the recording gives the people, and the robot's path along their flow
+        robot_fields = {**ROBOT_FIELDS, "start": (list, None, _point), "goal": (list, None, _point)}
+        pedestrian_fields = {**PEDESTRIAN_FIELDS, "flow": (list, [], None)}
+    robot = _read_table(top["robot"], robot_fields, "robot", source)
+    peds = _read_table(top["pedestrians"] or {}, pedestrian_fields, "pedestrians", source)
+    if replay is not None:
+        for key, where in (("start", "robot.start"), ("goal", "robot.goal")):
+            if robot[key] is not None:
+                raise SceneError(f"{source}: field '{where}' is drawn along the recording's flow in a replay "
+                                 f"scene; leave it out")
+        if peds["flow"]:
+            raise SceneError(f"{source}: field 'pedestrians.flow' cannot be used with [replay] (the recording "
+                             f"gives the people)")
+        start, goal = load_recording(replay.file).nominal_path()
+        robot["start"], robot["goal"] = start.tolist(), goal.tolist()
     flows = []
     for i, flow in enumerate(peds["flow"]):
         f = _read_table(flow, FLOW_FIELDS, f"pedestrians.flow[{i}]", source)
@@ -341,13 +377,30 @@ def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
         walls=tuple(tuple(map(float, w["segment"])) for w in walls),
         wall_heights=tuple(float(w["height"]) for w in walls),
         wall_thickness=tuple(float(w["thickness"]) for w in walls),
-        props=tuple(props), source=source, world=world)
+        props=tuple(props), source=source, world=world, replay=replay)
     scatter = _read_table(top["scatter"], SCATTER_FIELDS, "scatter", source)
     if any(scatter[key] for key in SCATTER_KINDS):
         _check_robot_clear(spec)  # the scene's own props first: their errors name props[i]
         spec = replace(spec, props=spec.props + scatter_props(spec, scatter))
     _check_robot_clear(spec)
     return spec
+
+
+def _read_replay(data: Any, source: str) -> ReplaySpec:
+    """The [replay] table; its file is a shipped recording's stem or a path (relative: to the scene file)."""
+    table = _read_table(data, REPLAY_FIELDS, "replay", source)
+    name = table["file"]
+    beside = Path(source).parent / name
+    try:
+        path = resolve_file(beside if beside.is_file() else name)
+        recording = load_recording(str(path.resolve()))
+    except ValueError as err:
+        raise SceneError(f"{source}: field 'replay.file' {err}") from None
+    if table["start_time"][1] > recording.duration:
+        raise SceneError(f"{source}: field 'replay.start_time' must lie within the recording's "
+                         f"{recording.duration:g} s (got {table['start_time']!r})")
+    return ReplaySpec(str(path.resolve()), table["reactive"], float(table["reactive_radius"]),
+                      tuple(map(float, table["start_time"])))
 
 
 def _read_prop(data: Any, where: str, source: str) -> dict:
@@ -372,6 +425,8 @@ def walk_bounds(spec: SceneSpec) -> tuple[np.ndarray, np.ndarray]:
         for region in (f.start, f.goal):
             if region is not None:
                 pts += [(region[0][0], region[1][0]), (region[0][1], region[1][1])]
+    if spec.replay is not None:
+        pts += list(load_recording(spec.replay.file).bounds)
     pts = np.asarray(pts, float)
     return pts.min(axis=0), pts.max(axis=0)
 
@@ -476,7 +531,8 @@ def _robot_spec(table: dict) -> RobotSpec:
 
 
 def available_scenes() -> list[str]:
-    return sorted(p.stem for p in SCENES_DIR.glob("*.toml"))
+    """Shipped scene names; those in a folder are named with it, e.g. 'replay/biwi_eth'."""
+    return sorted(p.relative_to(SCENES_DIR).with_suffix("").as_posix() for p in SCENES_DIR.rglob("*.toml"))
 
 
 def load_scene(name_or_path: str | Path) -> SceneSpec:
@@ -514,6 +570,7 @@ class SceneInstance:
     robot_yaw: float
     robot_goal: np.ndarray
     pedestrians: list[PedestrianStart] = field(default_factory=list)
+    replay_start: float = 0.0   # s into the recording at the episode's t = 0 (replay scenes)
 
 
 GROUP_SPACING = 0.75  # m between members of a group
@@ -543,6 +600,8 @@ def sample_point(rng: np.random.Generator, region, taken: list[np.ndarray], spec
 
 
 def sample_scene(spec: SceneSpec, rng: np.random.Generator) -> SceneInstance:
+    if spec.replay is not None:
+        return _sample_replay(spec, rng)
     r = spec.robot
     jitter = np.array([rng.uniform(-r.jitter, r.jitter), rng.uniform(-r.jitter, r.jitter)])
     start = np.array(r.start) + jitter
@@ -571,3 +630,24 @@ def sample_scene(spec: SceneSpec, rng: np.random.Generator) -> SceneInstance:
                 inst.pedestrians.append(PedestrianStart(pos, goal_anchor + offset, speed, group, f_index, flow.standing))
                 taken.append(pos)
     return inst
+
+
+REPLAY_START_TRIES = 20
+
+
+def _sample_replay(spec: SceneSpec, rng: np.random.Generator) -> SceneInstance:
+    """Where a replay episode starts in the recording, and the robot's path along its flow."""
+    r, recording = spec.robot, load_recording(spec.replay.file)
+    # an episode starts when someone is there (best effort): the files have empty minutes
+    t0, present = 0.0, -1
+    for _ in range(REPLAY_START_TRIES):
+        t = float(rng.uniform(*spec.replay.start_time))
+        count = recording.present_count(t)
+        if count > present:
+            t0, present = t, count
+        if count:
+            break
+    start, goal = recording.sample_robot_path(rng, t0, r.radius, spec.pedestrian_radius, spec.obstacle_segments)
+    heading = goal - start
+    yaw = math.atan2(heading[1], heading[0]) + math.radians(rng.uniform(-r.yaw_jitter_deg, r.yaw_jitter_deg))
+    return SceneInstance(spec, start, yaw, goal, replay_start=t0)

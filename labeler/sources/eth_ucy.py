@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from autospatial_common.files import read_number_table
+from autospatial_common.eth_ucy import DATA_DIR, SECONDS_PER_FRAME_ID, read_tracks, resolve_file
 
 from labeler.model import Camera, Frame, Pedestrian, SequenceData
 
-DATA_DIR = Path(__file__).resolve().parent.parent / "data" / "eth_ucy"
+__all__ = ["DATA_DIR", "VirtualRobot", "load_sequences", "read_tracks", "resolve_file", "robot_path", "robot_pose"]
 
 
 @dataclass(frozen=True)
@@ -34,7 +34,7 @@ class VirtualRobot:
     width: int = 640
     height: int = 480
     hfov_deg: float = 90.0
-    seconds_per_frame_id: float = 0.04
+    seconds_per_frame_id: float = SECONDS_PER_FRAME_ID
     every: int = 1                                  # label every k-th annotated frame
 
     def __post_init__(self) -> None:
@@ -52,24 +52,6 @@ class VirtualRobot:
             raise ValueError("give both start and goal of the virtual robot, or neither")
         if self.every < 1:
             raise ValueError(f"every must be >= 1, got {self.every}")
-
-
-def resolve_file(name: str | Path) -> Path:
-    """A path, or the name of a file shipped in ``labeler/data/eth_ucy`` (with or without .txt)."""
-    path = Path(name)
-    if path.is_file():
-        return path
-    for candidate in (DATA_DIR / f"{name}", DATA_DIR / f"{name}.txt"):
-        if candidate.is_file():
-            return candidate
-    shipped = ", ".join(sorted(p.stem for p in DATA_DIR.glob("*.txt")))
-    raise ValueError(f"{name}: no such ETH/UCY file (shipped: {shipped})")
-
-
-def read_tracks(path: str | Path) -> np.ndarray:
-    """Rows ``(frame_id, pedestrian_id, x, y)`` as a float array; malformed lines, and a person
-    given twice in one frame (they would be labelled twice in one record), are errors."""
-    return np.array(read_number_table(path, 4, ValueError, "'frame pedestrian x y'", unique_key=2))
 
 
 def robot_path(tracks: np.ndarray, robot: VirtualRobot) -> tuple[np.ndarray, np.ndarray]:
