@@ -461,6 +461,9 @@ def scatter_props(spec: SceneSpec, table: dict) -> tuple[dict, ...]:
         regions = [f.start] + ([f.goal] if f.goal is not None else [])
         areas.append((min(g[0][0] for g in regions), max(g[0][1] for g in regions),
                       min(g[1][0] for g in regions), max(g[1][1] for g in regions)))
+    if spec.replay is not None:  # where the recorded people walk
+        (bx0, by0), (bx1, by1) = load_recording(spec.replay.file).bounds
+        areas.append((bx0, bx1, by0, by1))
     placed: list[dict] = []
     segs = spec.obstacle_segments
     for key, kind in SCATTER_KINDS.items():

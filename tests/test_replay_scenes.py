@@ -117,13 +117,13 @@ def test_replayed_people_are_drawn_as_humanoids_with_boxes():
 
 
 def test_reactive_people_leave_the_recording_near_the_robot_only():
-    stem, start = "biwi_eth", 100.0
+    stem, start = "crowds_zara01", 37.3
     tracks = raw_tracks(stem)
     radius = 2.5
     env = autospatial_sim.make_env(parse_scene(replay_scene(stem, start, reactive=True, reactive_radius=radius,
                                                            time_limit=40.0)), camera=False)
     came_near, deviation = set(), {}
-    for seed in range(6):
+    for seed in range(3):
         infos = drive(env, 200, seed=seed, v=0.8)
         for info in infos:
             t = start + info["step"] * 0.2
@@ -135,11 +135,11 @@ def test_reactive_people_leave_the_recording_near_the_robot_only():
                 deviation[key] = max(deviation.get(key, 0.0), gap)
                 if np.linalg.norm(np.array(p["world_position"]) - robot) < radius:
                     came_near.add(key)
-        if len(came_near) >= 3:
-            break
     far = set(deviation) - came_near
-    assert far and all(deviation[key] == 0.0 for key in far)  # never handed over: exactly the recording
-    assert max(deviation[key] for key in came_near) > 0.1      # handed over: walking by the model
+    assert len(far) >= 5 and all(deviation[key] == 0.0 for key in far)  # never handed over: the recording
+    # handed over: walking by the model (the last to come near may have had no step since)
+    near = np.array([deviation[key] for key in came_near])
+    assert len(near) >= 5 and np.mean(near > 0.3) > 0.8 and near.max() > 1.0
 
 
 def test_reactive_scene_runs_alike_on_both_crowd_backends():

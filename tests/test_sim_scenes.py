@@ -26,8 +26,9 @@ def write(tmp_path, text):
 
 
 def test_shipped_scenes_are_the_documented_set():
+    replays = [f"replay/{stem}" for stem in ("biwi_eth", "biwi_hotel", "crowds_zara01", "crowds_zara02", "students003")]
     assert available_scenes() == sorted(["crossing", "frontal_approach", "overtaking", "corridor", "doorway",
-                                         "standing_group", "walking_group", "dense_crowd", "plaza"])
+                                         "standing_group", "walking_group", "dense_crowd", "plaza", *replays])
 
 
 def test_good_file_loads_with_defaults(tmp_path):
