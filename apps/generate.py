@@ -46,7 +46,9 @@ class EpisodeTask:
 
     @property
     def name(self) -> str:
-        return f"{self.prefix}{self.scene}-s{self.dataset_seed}-e{self.index}"
+        from eval.results import scene_slug  # as evaluate's ids: replay/biwi_eth names no folder
+
+        return f"{self.prefix}{scene_slug(self.scene)}-s{self.dataset_seed}-e{self.index}"
 
 
 def episode_seed(seed: int, scene: str, index: int) -> int:

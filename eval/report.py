@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from eval.aggregate import ALL_SCENES, format_cell, markdown_tables
-from eval.results import EvalFolder, load_metrics
+from eval.results import EvalFolder, load_metrics, scene_slug
 from eval.trajectory import TrajectoryArrays, read_trajectory
 
 BAR_METRICS: tuple[tuple[str, str], ...] = (
@@ -162,7 +162,7 @@ def write_report(folder: str | Path, gates: Sequence[Mapping[str, Any]] | None =
     for scene in cfg["scenes"]:
         scene_rows = [r for r in rows if r["scene"] == scene]
         if scene_rows:
-            name = f"paths-{scene}.png"
+            name = f"paths-{scene_slug(scene)}.png"  # a scene in a folder (replay/biwi_eth) names no folder
             plot_paths(ev.root, scene_rows, scene, plots / name)
             parts.append(f"![{scene} paths](plots/{name})")
     parts += ["", "## Episodes", "", _episode_table(rows), "",
