@@ -65,7 +65,9 @@ class ReplayCrowd:
     def _plan(self, rec, dt: float, time_limit: float) -> None:
         """Slots for the people of the episode (a person takes the first slot free since before
         their first step), and every slot's recorded state at every step."""
-        steps = int(math.ceil(time_limit / dt - 1e-9)) + 1
+        # the episode's steps, or up to the first step after the recording's end (empty: everyone
+        # has left), whichever is sooner; later steps keep the last row
+        steps = min(int(math.ceil(time_limit / dt - 1e-9)), int(math.ceil((rec.duration - self.t0) / dt)) + 1) + 1
         times = self.t0 + np.arange(steps) * dt  # recording time of env step k
         first = np.searchsorted(times, rec.first - PRESENCE_TOLERANCE, side="left")
         last = np.searchsorted(times, rec.last + PRESENCE_TOLERANCE, side="right") - 1
