@@ -233,9 +233,11 @@ class Crowd:
         self.lookahead = np.array([ROBOT_LOOKAHEAD * p.lookahead for p in profiles])
         self._speed_factor = np.array([p.speed for p in profiles])
         self._flee_factor = np.array([p.flee_speed for p in profiles])
-        self._fleeing = np.flatnonzero(self._flee_factor != 1.0)
-        self._watching = np.flatnonzero([p.goal == "watch" for p in profiles])
-        self._blocking = np.flatnonzero([p.goal == "block" for p in profiles])
+        # people who ignore the robot (react_to_robot = false) keep only their profile's speed
+        reacting = self.react_to_robot
+        self._fleeing = np.flatnonzero((self._flee_factor != 1.0) & reacting)
+        self._watching = np.flatnonzero([p.goal == "watch" and reacting for p in profiles])
+        self._blocking = np.flatnonzero([p.goal == "block" and reacting for p in profiles])
         # people whose goal the robot sets never arrive at a flow goal (no turning round, no replacing)
         self._robot_led = np.zeros(len(profiles), bool)
         self._robot_led[self._watching] = self._robot_led[self._blocking] = True
@@ -278,11 +280,11 @@ class Crowd:
         self.t += self.dt
         arrived = _after_step(self.positions, self.velocities, self.goals, self.dt, self.speeds, self.walked,
                               self.facing, self._reached)
-        if len(self._watching):  # a curious pedestrian standing still faces the robot it watches
-            still = self._watching[self.speeds[self._watching] <= FACING_MIN_SPEED]
+        if steered:  # curious and threatening people standing still face the robot
+            led = np.flatnonzero(self._robot_led)
+            still = led[self.speeds[led] <= FACING_MIN_SPEED]
             to_robot = np.asarray(robot_xy, float) - self.positions[still]
             self.facing[still] = np.arctan2(to_robot[:, 1], to_robot[:, 0])
-        if steered:
             self._reached &= ~self._robot_led
             arrived = bool(self._reached.any())
         return self._handle_arrivals() if arrived and self.spec.on_goal != "stop" else []

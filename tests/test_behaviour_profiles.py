@@ -71,6 +71,13 @@ def test_impassive_people_walk_as_if_nobody_reacted_to_the_robot():
     assert not np.allclose(regular["pos"], ignoring["pos"], atol=1e-3)  # the robot does matter to regular ones
 
 
+@pytest.mark.parametrize("profile", ["curious", "scared", "threatening", "impassive"])
+def test_people_who_ignore_the_robot_keep_only_their_profiles_speed(profile):
+    # react_to_robot = false: the same walk as regular people's (their speed factor is 1)
+    assert np.array_equal(episode(scene(profile, react=False), steps=40)["pos"],
+                          episode(scene("regular", react=False), steps=40)["pos"])
+
+
 def test_curious_people_come_to_the_robot_and_stay_watching_it():
     # a flow walking away from the robot: regular people leave, curious ones turn and come
     away = dict(flow_start=((6.0, 9.0), (-2.0, 2.0)), flow_goal=((25.0, 28.0), (-2.0, 2.0)))
@@ -109,6 +116,13 @@ def test_threatening_people_step_into_the_robots_path():
         ahead = run["robot"][:, :2] + 1.5 * np.column_stack([np.cos(run["robot"][:, 2]), np.sin(run["robot"][:, 2])])
         return np.linalg.norm(run["pos"] - ahead[:, None], axis=2).min(axis=1)
     assert np.median(gap_ahead(threatening)[20:]) < 0.8 < np.median(gap_ahead(regular)[20:])
+    # in front of a robot that stops, they stand and face it
+    halted = episode(scene("threatening", **crossing), steps=80, robot_speed=0.0)
+    still = halted["speed"] < 0.1
+    rel = halted["robot"][:, None, :2] - halted["pos"]
+    bearing = np.arctan2(rel[..., 1], rel[..., 0])
+    assert still[-20:].all()
+    assert np.all(np.abs(np.angle(np.exp(1j * (halted["facing"] - bearing))))[still] < 1e-6)
 
 
 def _reaction_distance(run, baseline) -> float:
