@@ -16,6 +16,7 @@ from autospatial_common.geometry import point_segment_distance
 
 from .camera import CameraConfig, camera_in_world
 from .crowd import Crowd
+from .replay import ReplayCrowd
 from .renderer import WorldRenderer
 from .robot import Robot
 from .scene import CROWD_BACKENDS, SceneSpec, load_scene, sample_scene
@@ -116,7 +117,8 @@ class SocialNavEnv(gym.Env):
         instance = sample_scene(self.scene, rng)
         self.robot = Robot(self.scene.robot, *instance.robot_start, instance.robot_yaw)
         self.goal = tuple(instance.robot_goal.tolist())  # floats: read on every step
-        self.crowd = Crowd(instance, self.dt, rng)
+        people = ReplayCrowd if self.scene.replay is not None else Crowd
+        self.crowd = people(instance, self.dt, rng)
         self.task = TaskTracker(self.scene.task, self.crowd, self.goal) if self.scene.task.active else None
         if self.task:
             self.goal = self.task.goal(self.crowd, self.robot.xy)
@@ -126,7 +128,7 @@ class SocialNavEnv(gym.Env):
         if self._with_counterfactual:
             # the same people on a copy of the stream that moves them (only arrivals draw from it
             # from here on), so without the robot they walk exactly as this crowd would
-            self.crowd_without_robot = Crowd(instance, self.dt, copy.deepcopy(rng), react_to_robot=False)
+            self.crowd_without_robot = people(instance, self.dt, copy.deepcopy(rng), react_to_robot=False)
         if self.world:
             self.world.build(self.scene, self.crowd.n, self._looks_rng)
         self.t, self.steps = 0.0, 0
@@ -135,7 +137,7 @@ class SocialNavEnv(gym.Env):
             self._seed, self._episode = seed, 0
         else:
             self._episode += 1
-        # a scene in a folder (francis2023/...) keeps its id a file name
+        # a scene in a folder (replay/biwi_eth) gives a file-name-safe id: ids name output files
         self.episode_id = f"{self.scene.name.replace('/', '-')}-s{self._seed}-e{self._episode}"
         events = {"collision": False, "collisions": [], "goal_reached": False, "timeout": False}
         self._needs_reset = False
@@ -228,9 +230,11 @@ class SocialNavEnv(gym.Env):
             visible = self.world.visible_fractions(T_wc, crowd.positions)
         radius = crowd.radius
         pedestrians = [{"id": i, "position": p, "velocity": v, "bbox": b, "visible_fraction": f, "group": g,
-                        "radius": radius, "world_position": wp, "world_velocity": wv}
-                       for i, (p, v, wp, wv), b, f, g in zip(crowd.ids.tolist(), table.tolist(), boxes,
-                                                             visible.tolist(), crowd.groups)]
+                        "radius": radius, "world_position": wp, "world_velocity": wv, "profile": kind}
+                       for i, (p, v, wp, wv), b, f, g, kind in zip(crowd.ids.tolist(), table.tolist(), boxes,
+                                                                   visible.tolist(), crowd.groups, crowd.profiles)]
+        if crowd.present is not None:  # a replay's empty slots are nobody
+            pedestrians = [p for p, here in zip(pedestrians, crowd.present.tolist()) if here]
         info: dict[str, Any] = {
             "t": round(self.t, 9), "step": self.steps, "dt": self.dt, "scene": self.scene.name,
             "episode_id": self.episode_id,
@@ -244,9 +248,11 @@ class SocialNavEnv(gym.Env):
         }
         if self.crowd_without_robot is not None:
             ghost = self.crowd_without_robot
+            here = ghost.present.tolist() if ghost.present is not None else [True] * ghost.n
             info["pedestrians_without_robot"] = [
                 {"id": i, "world_position": p, "world_velocity": v}
-                for i, p, v in zip(ghost.ids.tolist(), ghost.positions.tolist(), ghost.velocities.tolist())]
+                for i, p, v, there in zip(ghost.ids.tolist(), ghost.positions.tolist(), ghost.velocities.tolist(), here)
+                if there]
         if self.task:
             info["task"] = self.task.info()
         c, s = math.cos(robot.yaw), math.sin(robot.yaw)

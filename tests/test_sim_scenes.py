@@ -26,8 +26,15 @@ def write(tmp_path, text):
 
 
 def test_shipped_scenes_are_the_documented_set():
+    replays = [f"replay/{stem}" for stem in ("biwi_eth", "biwi_hotel", "crowds_zara01", "crowds_zara02", "students003")]
+    francis = [f"francis2023/{name}" for name in (   # the 20 scenarios of Francis et al. 2023, Fig. 7
+        "frontal_approach", "pedestrian_obstruction", "pedestrian_overtaking", "robot_overtaking", "down_path",
+        "intersection_no_gesture", "intersection_wait_gesture", "intersection_proceed_gesture", "blind_corner",
+        "narrow_hallway", "narrow_doorway", "entering_room", "exiting_room", "entering_elevator", "exiting_elevator",
+        "join_group", "leave_group", "following_human", "leading_human", "accompanying_peer")]
     assert available_scenes() == sorted(["crossing", "frontal_approach", "overtaking", "corridor", "doorway",
-                                         "standing_group", "walking_group", "dense_crowd", "plaza"])
+                                         "standing_group", "walking_group", "dense_crowd", "plaza", *replays,
+                                         *francis])
 
 
 def test_good_file_loads_with_defaults(tmp_path):
