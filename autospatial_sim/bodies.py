@@ -90,6 +90,54 @@ def clip_table() -> list[tuple[float, list[list[float]]]]:
     return [clip_pose(k / CLIP_TABLE_SIZE) for k in range(CLIP_TABLE_SIZE)]
 
 
+# Gestures (autospatial_sim/gestures.py), posed on the humanoid's arm on the robot's side, in the
+# URDF's chest frame (Y up: x forward, y up, z to the person's right; a hanging arm points -y)
+ARM_JOINT_NAMES = {"right": ("right_shoulder", "right_elbow"), "left": ("left_shoulder", "left_elbow")}
+GESTURE_MAX_OUTWARD = math.radians(80.0)   # how far round to the side the arm points at the robot
+STOP_ELEVATION = math.radians(30.0)        # upper arm above horizontal; the forearm is vertical: palm out, hand high
+WAVE_ELEVATION = math.radians(-15.0)       # waving on: the arm near shoulder height, nearly straight,
+WAVE_ELBOW = math.radians(25.0)
+WAVE_SWEEP = math.radians(70.0)            # swept from the robot towards the person's front and back
+WAVE_PERIOD = 1.2                          # s per sweep back and forth
+
+
+def _axis_quaternion(axis, angle: float) -> np.ndarray:
+    half = angle / 2
+    return np.array([*(np.asarray(axis, float) * math.sin(half)), math.cos(half)])
+
+
+def _multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of xyzw quaternions: the rotation b, then a."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+
+def gesture_arm(gesture: str, bearing: float, t: float) -> tuple[str, list[float], float]:
+    """The arm that signals and its pose: (side, shoulder quaternion xyzw in the chest frame, elbow
+    angle rad). ``bearing``: the robot's direction from the person's facing (rad, counter-clockwise,
+    so > 0 is on their left); ``t``: seconds, the phase of a wave.
+
+    "stop": the upper arm raised towards the robot, the forearm upright: the palm faces the robot
+    and the hand is above the shoulder. "proceed": the arm near shoulder height sweeping from the
+    robot round towards the person's front and back (waving it on)."""
+    side = "right" if bearing <= 0 else "left"
+    outward = min(abs(bearing), GESTURE_MAX_OUTWARD)
+    if gesture == "stop":
+        elevation, elbow, azimuth = STOP_ELEVATION, math.pi / 2 - STOP_ELEVATION, outward
+    elif gesture == "proceed":
+        sweep = 0.5 - 0.5 * math.cos(2 * math.pi * t / WAVE_PERIOD)   # 0 .. 1 .. 0
+        elevation, elbow, azimuth = WAVE_ELEVATION, WAVE_ELBOW, outward - WAVE_SWEEP * sweep
+    else:
+        raise ValueError(f"unknown gesture {gesture!r} (stop or proceed)")
+    # raise the hanging arm forward (about the person's right axis z), then turn it to the side
+    # about the vertical: towards +z (right) is a negative turn about y, towards -z (left) positive
+    turn = -azimuth if side == "right" else azimuth
+    q = _multiply(_axis_quaternion((0, 1, 0), turn), _axis_quaternion((0, 0, 1), math.pi / 2 + elevation))
+    return side, q.tolist(), elbow
+
+
 def _jitter(rng: np.random.Generator, colour, spread: float) -> tuple[float, float, float]:
     return tuple(float(np.clip(c * (1 + rng.uniform(-spread, spread)), 0.0, 1.0)) for c in colour)
 
@@ -134,6 +182,7 @@ class HumanoidBody:
             self.uid = client.loadURDF(HUMANOID_URDF, [0, 0, -10], Y_UP_TO_Z_UP, globalScaling=self.scale,
                                        useFixedBase=True)
         self.height = style["height"]
+        self._arm_slots = _arm_slots(client, self.uid)
         self.apply_style(style)
 
     def apply_style(self, style: dict) -> None:
@@ -144,17 +193,33 @@ class HumanoidBody:
             else:
                 self.client.changeVisualShape(self.uid, link, textureUniqueId=-1, rgbaColor=[*style[part], 1.0])
 
-    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool) -> None:
+    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool,
+                 gesture: tuple[str, float] | None = None, t: float = 0.0) -> None:
+        """``gesture``: (kind, bearing of the robot) from gestures.py, layered on the walk or stand
+        pose; ``t``: seconds, the phase of a wave."""
         factor = self.scale / REFERENCE_SCALE
         if moving:
             phase = (walked / (walk_clip()[2] * factor)) % 1.0
             z, joint_values = clip_table()[int(phase * CLIP_TABLE_SIZE) % CLIP_TABLE_SIZE]
         else:
             z, joint_values = STANDING_ROOT_HEIGHT, STANDING_POSE
+        if gesture is not None:
+            side, shoulder, elbow = gesture_arm(gesture[0], gesture[1], t)
+            shoulder_slot, elbow_slot = self._arm_slots[side]
+            joint_values = list(joint_values)   # the table's lists are shared by every body
+            joint_values[shoulder_slot], joint_values[elbow_slot] = shoulder, [elbow]
         z *= factor
         orientation = p.multiplyTransforms([0, 0, 0], p.getQuaternionFromEuler([0, 0, yaw]), [0, 0, 0], Y_UP_TO_Z_UP)[1]
         self.client.resetBasePositionAndOrientation(self.uid, [x, y, z], orientation)
         self.client.resetJointStatesMultiDof(self.uid, JOINT_INDICES, joint_values)
+
+
+def _arm_slots(client, uid: int) -> dict[str, tuple[int, int]]:
+    """Where each arm's shoulder and elbow are in the clip's joint list (``JOINT_INDICES``), found
+    by joint name, so the gesture poses the arm whatever order the URDF's links were loaded in."""
+    index = {client.getJointInfo(uid, j)[1].decode(): j for j in range(client.getNumJoints(uid))}
+    return {side: tuple(JOINT_INDICES.index(index[name]) for name in names)
+            for side, names in ARM_JOINT_NAMES.items()}
 
 
 class CapsuleBody:
@@ -184,7 +249,9 @@ class CapsuleBody:
         self.client.changeVisualShape(self.uid, -1, rgbaColor=[*style["shirt"], 1.0])
         self.client.changeVisualShape(self.uid, 0, rgbaColor=[*style["skin"], 1.0])
 
-    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool) -> None:
+    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool,
+                 gesture: tuple[str, float] | None = None, t: float = 0.0) -> None:
+        """A capsule has no arms: a gesture is in the ground truth only."""
         self.client.resetBasePositionAndOrientation(
             self.uid, [x, y, self.height / 2], p.getQuaternionFromEuler([0, 0, yaw]))
 
@@ -245,7 +312,9 @@ class PersonBody:
         # no bag: the same colour as the shirt, a slightly deeper back
         c.changeVisualShape(self.uid, 4, rgbaColor=[*(style["bag"] or style["shirt"]), 1.0])
 
-    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool) -> None:
+    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool,
+                 gesture: tuple[str, float] | None = None, t: float = 0.0) -> None:
+        """No arms either (the fast body): a gesture is in the ground truth only; use the humanoid to see it."""
         c = self.client
         c.resetBasePositionAndOrientation(self.uid, [x, y, 0.0], p.getQuaternionFromEuler([0, 0, yaw]))
         swing = self.SWING * math.sin(2 * math.pi * walked / self.stride) if moving else 0.0

@@ -149,6 +149,7 @@ class Crowd:
         self.robot_radius = spec.robot.radius
         self.walked = np.zeros(n)  # distance walked, drives the gait phase
         self._reached = np.zeros(n, bool)
+        self._held = np.zeros(n, bool)  # standing by `hold` (a gesture), whatever their flow
         self.robot_xy, self.robot_velocity = np.asarray(instance.robot_start, float), np.zeros(2)
 
         pos = np.array([s.position for s in starts], float).reshape(-1, 2)
@@ -200,6 +201,24 @@ class Crowd:
     @property
     def moving(self) -> np.ndarray:
         return self.speeds > FACING_MIN_SPEED
+
+    def hold(self, still: np.ndarray) -> None:
+        """Pedestrians in ``still`` (bool, one per pedestrian) stand where they are from the next
+        step on, the others walk at their preferred speed: someone waiting at a crossing
+        (autospatial_sim/gestures.py). Only changes are written: the speeds the model caps at.
+        A held person's desired speed is zero: the model slows them within a step, then they stand."""
+        held = self._held
+        changed = np.flatnonzero(still != held)
+        if not len(changed):
+            return
+        initial, maximum = self.sim.speed_limits()
+        for i in changed.tolist():
+            if still[i]:
+                initial[i] = 0.0     # the cap after this step: zero
+            else:
+                initial[i] = self.preferred[i] / MAX_SPEED_MULTIPLIER
+                maximum[i] = self.preferred[i]
+        held[changed] = still[changed]
 
     def _handle_arrivals(self) -> list[Arrival]:
         """New goals (walk back and forth) or new people, as the scene's `on_goal` says."""
@@ -270,6 +289,10 @@ class PySocialForce:
     def state(self) -> np.ndarray:
         return self.simulator.peds.state
 
+    def speed_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """The library's initial and max speeds (its max speed = 1.3 x initial after each step)."""
+        return self.simulator.peds.initial_speeds, self.simulator.peds.max_speeds
+
     def step(self) -> None:
         self.simulator.step_once()
         # the library keeps a copy of every state; drop it so long episodes stay flat in memory
@@ -316,6 +339,10 @@ class SocialForceBackend:
         self.model = SocialForce(state, groups, segments, dt, speed / MAX_SPEED_MULTIPLIER, speed)
         self.state = self.model.state
         self.robot = robot
+
+    def speed_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """The model's initial and max speeds (max speed = 1.3 x initial after each step)."""
+        return self.model.initial_speeds, self.model.max_speeds
 
     def step(self) -> None:
         self.model.step(self.robot.get_force() if self.robot is not None else None)

@@ -15,6 +15,7 @@ from autospatial_common.geometry import point_segment_distance
 
 from .camera import CameraConfig, camera_in_world
 from .crowd import Crowd
+from .gestures import Gestures
 from .renderer import WorldRenderer
 from .robot import Robot
 from .scene import CROWD_BACKENDS, SceneSpec, load_scene, sample_scene
@@ -105,6 +106,9 @@ class SocialNavEnv(gym.Env):
         self.robot = Robot(self.scene.robot, *instance.robot_start, instance.robot_yaw)
         self.goal = tuple(instance.robot_goal.tolist())  # floats: read on every step
         self.crowd = Crowd(instance, self.dt, rng)
+        # only scenes whose flows gesture pay for it (no draw from rng: other scenes' episodes are as they were)
+        self.gestures = Gestures(self.scene, self.crowd) if self.scene.gestures else None
+        self._update_gestures()
         # looks (clothes, heights) get their own stream, drawn whether or not there is a camera,
         # so turning the camera on never changes how the episode unfolds
         self._looks_rng = np.random.default_rng(int(rng.integers(2**63)))
@@ -143,6 +147,7 @@ class SocialNavEnv(gym.Env):
                     self.world.restyle(arrival.index, self._looks_rng)
         self.t += self.dt
         self.steps += 1
+        self._update_gestures()
 
         table, touching = self._pedestrian_table()
         collisions = self._collisions(touching)
@@ -183,6 +188,10 @@ class SocialNavEnv(gym.Env):
             hits.append("wall")
         return hits
 
+    def _update_gestures(self) -> None:
+        if self.gestures is not None:
+            self.gestures.update(self.robot.x, self.robot.y, self.robot.yaw)
+
     def camera_pose(self) -> np.ndarray:
         return camera_in_world(self.robot.x, self.robot.y, self.robot.yaw, self.camera.T_robot_camera)
 
@@ -192,15 +201,18 @@ class SocialNavEnv(gym.Env):
         n = crowd.n
         boxes: list = [None] * n
         visible = np.zeros(n)
+        gestures = self.gestures
         if self.world:
-            self.world.set_pedestrians(crowd.positions, crowd.facing, crowd.walked, crowd.moving)
+            self.world.set_pedestrians(crowd.positions, crowd.facing, crowd.walked, crowd.moving,
+                                       gestures.poses() if gestures is not None else None, self.t)
             self._image, boxes = self.world.render(T_wc)
             visible = self.world.visible_fractions(T_wc, crowd.positions)
         radius = crowd.radius
+        signs = gestures.labels() if gestures is not None else [None] * n
         pedestrians = [{"id": i, "position": p, "velocity": v, "bbox": b, "visible_fraction": f, "group": g,
-                        "radius": radius, "world_position": wp, "world_velocity": wv}
-                       for i, (p, v, wp, wv), b, f, g in zip(crowd.ids.tolist(), table.tolist(), boxes,
-                                                             visible.tolist(), crowd.groups)]
+                        "radius": radius, "world_position": wp, "world_velocity": wv, "gesture": sign}
+                       for i, (p, v, wp, wv), b, f, g, sign in zip(crowd.ids.tolist(), table.tolist(), boxes,
+                                                                   visible.tolist(), crowd.groups, signs)]
         info: dict[str, Any] = {
             "t": round(self.t, 9), "step": self.steps, "dt": self.dt, "scene": self.scene.name,
             "episode_id": self.episode_id,

@@ -275,10 +275,18 @@ class WorldRenderer:
         self.bodies[index].apply_style(random_style(rng))
 
     # ---------------------------------------------------------------- per step
-    def set_pedestrians(self, positions: np.ndarray, yaws: np.ndarray, walked: np.ndarray, moving: np.ndarray) -> None:
-        for body, (x, y), yaw, w, m in zip(self.bodies, positions.tolist(), yaws.tolist(), walked.tolist(),
-                                           moving.tolist()):
-            body.set_pose(x, y, yaw, w, m)
+    def set_pedestrians(self, positions: np.ndarray, yaws: np.ndarray, walked: np.ndarray, moving: np.ndarray,
+                        gestures: list | None = None, t: float = 0.0) -> None:
+        """Pose every body; ``gestures`` (gestures.Gestures.poses: (kind, bearing) or None per
+        pedestrian, None for a scene without them) raise the humanoids' arms, ``t`` phases a wave."""
+        if gestures is None:
+            for body, (x, y), yaw, w, m in zip(self.bodies, positions.tolist(), yaws.tolist(), walked.tolist(),
+                                               moving.tolist()):
+                body.set_pose(x, y, yaw, w, m)
+            return
+        for body, (x, y), yaw, w, m, g in zip(self.bodies, positions.tolist(), yaws.tolist(), walked.tolist(),
+                                              moving.tolist(), gestures):
+            body.set_pose(x, y, yaw, w, m, g, t)
 
     def render(self, T_world_camera: np.ndarray) -> tuple[np.ndarray, list[list[int] | None]]:
         """RGB image (H, W, 3) uint8, and the visible 2-D box [x0, y0, x1, y1] (x1, y1 exclusive) of

@@ -89,6 +89,7 @@ def _one_of(*choices):
 
 NUM = (int, float)
 CROWD_BACKENDS = ("fast", "pysocialforce")  # the compiled social force model, or the library itself
+GESTURE_KINDS = ("stop", "proceed")          # a flow's `gesture`, besides "none"
 SCENE_FIELDS = {
     "name": (str, REQUIRED, None),
     "description": (str, "", None),
@@ -130,6 +131,11 @@ FLOW_FIELDS = {
     "group": (bool, False, None),
     "standing": (bool, False, None),
     "dwell": (list, [0.0, 0.0], lambda v: _range(v) or (None if v[0] >= 0 else "must be >= 0 s")),
+    # a hand signal to the robot (autospatial_sim/gestures.py): "stop" (a raised palm; the person
+    # crosses) or "proceed" (the person waits and waves the robot on), shown while the robot is
+    # within gesture_range metres and the two face each other
+    "gesture": (str, "none", _one_of("none", *GESTURE_KINDS)),
+    "gesture_range": (NUM, 5.0, _at_most(30.0, "m")),
 }
 WALL_FIELDS = {"segment": (list, REQUIRED, _segment), "height": (NUM, 2.0, _at_most(100.0, "m")),
                "thickness": (NUM, 0.1, _at_most(10.0, "m"))}
@@ -247,6 +253,8 @@ class FlowSpec:
     group: bool
     standing: bool
     dwell: tuple[float, float] = (0.0, 0.0)  # seconds standing at each goal before the next (new_goal)
+    gesture: str = "none"         # "none", "stop" or "proceed" (autospatial_sim/gestures.py)
+    gesture_range: float = 5.0    # m: the gesture shows while the robot is this near
 
 
 @dataclass(frozen=True)
@@ -268,6 +276,11 @@ class SceneSpec:
     source: str = ""
     crowd_backend: str = "fast"  # [pedestrians] crowd_backend, see autospatial_sim/crowd.py
     world: dict = field(default_factory=lambda: dict(WORLD_DEFAULTS))
+
+    @property
+    def gestures(self) -> bool:
+        """Some flow gestures to the robot (else the env skips gestures altogether)."""
+        return any(f.gesture != "none" for f in self.flows)
 
     @property
     def obstacle_segments(self) -> np.ndarray:
@@ -321,7 +334,8 @@ def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
         flows.append(FlowSpec(
             count=f["count"], start=tuple(map(tuple, f["start"])),
             goal=tuple(map(tuple, f["goal"])) if f["goal"] else None,
-            speed=tuple(f["speed"]), group=f["group"], standing=f["standing"], dwell=tuple(f["dwell"])))
+            speed=tuple(f["speed"]), group=f["group"], standing=f["standing"], dwell=tuple(f["dwell"]),
+            gesture=f["gesture"], gesture_range=float(f["gesture_range"])))
     walls = [_read_table(w, WALL_FIELDS, f"walls[{i}]", source) for i, w in enumerate(top["walls"])]
     props = [_read_prop(p, f"props[{i}]", source) for i, p in enumerate(top["props"])]
     world = _read_table(top["world"], WORLD_FIELDS, "world", source)

@@ -75,7 +75,10 @@ def automatic_round2(lf: LabelledFrame, action: str) -> Round2:
 def _reason_entry(reason: dict[str, Any], lf: LabelledFrame) -> dict[str, Any]:
     colour = next((p.color for p in lf.pedestrians if reason.get("kind") == "pedestrian"
                    and p.track_id == reason.get("id")), None)
-    return {"kind": reason.get("kind"), "id": reason.get("id"), "relation": reason.get("relation"), "color": colour}
+    entry = {"kind": reason.get("kind"), "id": reason.get("id"), "relation": reason.get("relation"), "color": colour}
+    if reason.get("gesture") is not None:  # only a gesturing pedestrian's reason has the key
+        entry["gesture"] = reason["gesture"]
+    return entry
 
 
 def _thin(points: tuple, keep: int = 4) -> tuple:

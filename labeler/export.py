@@ -51,11 +51,11 @@ def hf_features():
         "source": text, "episode": text, "frame": integer, "t": number, "split": text,
         "action": text, "round2": text,
         "goal": {"where": text, "zone": text, "distance_bin": text, "distance_m": number},
-        "reason": {"kind": text, "id": integer, "relation": text, "color": text},
+        "reason": {"kind": text, "id": integer, "relation": text, "color": text, "gesture": text},
         "pedestrians": List({
             "track_id": integer, "color": text, "zone": text, "distance_bin": text, "distance_m": number,
             "direction": text, "prediction": text, "interaction": text, "group": integer,
-            "bbox": List(number), "position": List(number), "velocity": List(number)}),
+            "bbox": List(number), "position": List(number), "velocity": List(number), "gesture": text}),
         "dagger_iteration": integer,
         "extra": text,
     })

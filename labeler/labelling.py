@@ -30,6 +30,7 @@ class PedestrianLabel:
     position: tuple[float, float]   # robot frame, m
     velocity: tuple[float, float]   # smoothed own ground velocity, robot frame, m/s
     history: tuple[tuple[float, float], ...] = ()  # track over the prediction window, current robot frame
+    gesture: str | None = None      # "stop" | "proceed" at this frame (vocab.GESTURES), None: none
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -40,6 +41,8 @@ class PedestrianLabel:
             "bbox": [round(v, 1) for v in self.bbox],
             "position": [round(v, 3) for v in self.position],
             "velocity": [round(v, 3) for v in self.velocity],
+            # only a gesturing pedestrian has the key: records of every other source stay as they were
+            **({"gesture": self.gesture} if self.gesture is not None else {}),
         }
 
 
@@ -65,6 +68,7 @@ class _Rows:
     bbox: np.ndarray
     visible: np.ndarray
     group: list
+    gesture: list
 
 
 def _flatten(frames: list[Frame]) -> _Rows:
@@ -80,7 +84,7 @@ def _flatten(frames: list[Frame]) -> _Rows:
     nan4 = (np.nan,) * 4
     bbox = np.array([nan4 if p.bbox is None else p.bbox for p in peds], float).reshape(n, 4)
     visible = np.fromiter((1.0 if p.visible_fraction is None else p.visible_fraction for p in peds), float, n)
-    return _Rows(frame, track, time, xy, v, bbox, visible, [p.group for p in peds])
+    return _Rows(frame, track, time, xy, v, bbox, visible, [p.group for p in peds], [p.gesture for p in peds])
 
 
 def _into_robot(vectors: np.ndarray, cos_yaw, sin_yaw) -> np.ndarray:
@@ -220,7 +224,7 @@ def _assemble(frames, rows, cfg, rel, v_rel, dist, zone, dist_bin, direction, pr
                 direction=vocab.DIRECTION_CODES[dir_l[r]], prediction=vocab.PREDICTION_CODES[pred_l[r]],
                 interaction=vocab.INTERACTION_CODES[int_l[r]], group=rows.group[r],
                 bbox=tuple(bbox_l[r]), position=tuple(rel_l[r]), velocity=tuple(v_l[r]),
-                history=history.of(r) if history is not None else ()))
+                history=history.of(r) if history is not None else (), gesture=rows.gesture[r]))
         out.append(LabelledFrame(frame, labels, hi - lo, len(candidates), _goal_of(frame, cfg),
                                  frozenset(c["id"] for c in candidates)))
     return out

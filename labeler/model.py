@@ -110,6 +110,7 @@ class Pedestrian:
     bbox: BBox | None = None
     visible_fraction: float | None = None
     group: int | None = None
+    gesture: str | None = None   # a hand signal to the robot: "stop" | "proceed" (vocab.GESTURES), None: none
 
 
 @dataclass
@@ -162,6 +163,7 @@ def frames_from_info(infos: Sequence[Mapping[str, Any]]) -> list[Frame]:
                 bbox=tuple(float(v) for v in p["bbox"]) if p.get("bbox") is not None else None,
                 visible_fraction=float(p["visible_fraction"]) if p.get("visible_fraction") is not None else None,
                 group=None if p.get("group") is None else int(p["group"]),
+                gesture=p.get("gesture"),
             )
             for p in info["pedestrians"]
         ]

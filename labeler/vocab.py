@@ -65,6 +65,13 @@ RELATIONS: tuple[tuple[str, str], ...] = (
     ("slow_down", "slows down near it"),
 )
 
+# A hand signal to the robot (simulated humanoids: the scene's flow `gesture`), as the clause the
+# perception sentence ends with. No gesture: no clause, and no `gesture` key in labels.jsonl.
+GESTURES: tuple[tuple[str, str], ...] = (
+    ("stop", "raises a hand to stop the robot"),
+    ("proceed", "waves the robot on"),
+)
+
 ZONE_CODES = tuple(c for c, _ in ZONES)
 DISTANCE_CODES = tuple(c for c, _ in DISTANCE_BINS)
 DIRECTION_CODES = tuple(c for c, _ in DIRECTIONS)
@@ -82,6 +89,7 @@ PHRASES: dict[str, dict[str, str]] = {
     "direction": dict(DIRECTIONS),
     "prediction": dict(PREDICTIONS),
     "interaction": dict(INTERACTIONS),
+    "gesture": dict(GESTURES),
 }
 
 

@@ -56,6 +56,10 @@ ADVICE = {
 RISK_ORDER = ("trajectory_conflict", "crossing_west_to_east", "crossing_east_to_west", "pass_by")
 
 _RELATION_PHRASES = dict(vocab.RELATIONS)
+_GESTURE_PHRASES = dict(vocab.GESTURES)
+# What a marked pedestrian's gesture asks of the robot (the round-1 reasoning)
+GESTURE_ADVICE = {"stop": "so the robot should stop and let it cross",
+                  "proceed": "so the robot may go ahead while it waits"}
 _GOAL_PLACE_PHRASES = dict(vocab.GOAL_PLACES)
 
 _REFERENT = re.compile(r"the pedestrian in the ([a-z]+) box", re.IGNORECASE)
@@ -98,6 +102,14 @@ def _direction_phrase(code: str) -> str:
     return "stationary" if code == "stationary" else f"moving towards {vocab.phrase('direction', code)}"
 
 
+def _motion_phrase(label: PedestrianLabel) -> str:
+    """The direction, and the pedestrian's gesture after it when it makes one ("moving towards
+    east, and raises a hand to stop the robot"): the gesture belongs to the one perception
+    sentence of its pedestrian, which the parser reads by its box colour."""
+    gesture = f", and {vocab.phrase('gesture', label.gesture)}" if label.gesture is not None else ""
+    return _direction_phrase(label.direction) + gesture
+
+
 def _prediction_phrase(label: PedestrianLabel) -> str:
     towards = vocab.phrase("direction", label.direction)
     return {
@@ -128,7 +140,7 @@ def round1_answer(labels: Sequence[PedestrianLabel], rng: random.Random) -> str:
     p_t, r_t, i_t = (rng.choice(t) for t in (PERCEPTION, PREDICTION, INTERACTION))
     perception = " ".join(
         _fill(p_t, p, zone=vocab.phrase("zone", p.zone), dist=vocab.phrase("distance_bin", p.distance_bin),
-              dir=_direction_phrase(p.direction)) for p in labels)
+              dir=_motion_phrase(p)) for p in labels)
     prediction = " ".join(_fill(r_t, p, pred=_prediction_phrase(p)) for p in labels)
     interaction = " ".join(_fill(i_t, p, inter=vocab.phrase("interaction", p.interaction)) for p in labels)
     return (f"Perception: {perception}\nPrediction: {prediction}\nInteraction: {interaction}\n"
@@ -145,7 +157,14 @@ def _describe(p: PedestrianLabel) -> str:
 
 
 def reasoning(labels: Sequence[PedestrianLabel]) -> str:
-    """Chain-of-thought summary: how many, the most relevant risk and what it implies."""
+    """Chain-of-thought summary: how many, the most relevant risk and what it implies, and what
+    a marked pedestrian's gesture asks of the robot."""
+    return _risk_summary(labels) + "".join(
+        f" {_cap(referent(p.color))} {vocab.phrase('gesture', p.gesture)}, {GESTURE_ADVICE[p.gesture]}."
+        for p in labels if p.gesture is not None)
+
+
+def _risk_summary(labels: Sequence[PedestrianLabel]) -> str:
     count = "There is one marked pedestrian." if len(labels) == 1 else f"There are {len(labels)} marked pedestrians."
     risky = _risky(labels)
     if not risky:
@@ -226,15 +245,19 @@ def reason_explanation(reason: Mapping[str, Any], labels: Sequence[PedestrianLab
     """The explanation from the planner's own reason (``Frame.reason``): the obstacle it avoided and
     how. A marked pedestrian is named by its box (with its zone and distance); one that is not marked
     is named only generally, in view (``in_view_ids``) or not, never by another's colour. With a
-    clear way the action heads for the goal, so the explanation says where the goal is (``goal``)."""
+    clear way the action heads for the goal, so the explanation says where the goal is (``goal``).
+    A reason with a ``gesture`` (the pedestrian signals "stop" or "proceed") says so after the
+    pedestrian; with "proceed" its relation may be None: the robot goes on as it was waved to."""
     kind = reason.get("kind")
     if kind == "clear":
         where = f" and the goal is {goal_place(goal)}" if goal is not None else ""
         return f"The way to the goal is clear{where}, so the robot chooses to {action}."
-    relation = reason.get("relation")
-    if kind not in ("pedestrian", "wall") or relation not in _RELATION_PHRASES:
+    relation, gesture = reason.get("relation"), reason.get("gesture")
+    waved_on = kind == "pedestrian" and gesture == "proceed" and relation is None
+    if (kind not in ("pedestrian", "wall") or (relation not in _RELATION_PHRASES and not waved_on)
+            or (gesture is not None and (kind != "pedestrian" or gesture not in _GESTURE_PHRASES))):
         raise ValueError(f"unknown planner reason {dict(reason)!r}")
-    how = _RELATION_PHRASES[relation]
+    how = _RELATION_PHRASES.get(relation)
     if kind == "wall":
         if relation == "pass_behind":
             raise ValueError("a wall cannot be passed behind")
@@ -250,6 +273,10 @@ def reason_explanation(reason: Mapping[str, Any], labels: Sequence[PedestrianLab
             subject = "A pedestrian that is not marked is close to the robot's path"
         else:
             subject = "A pedestrian out of view is close to the robot's path"
+        if gesture is not None:
+            subject += f" and {_GESTURE_PHRASES[gesture]}"
+    if waved_on:
+        return f"{subject}, so the robot chooses to {action}."
     return f"{subject}, so the robot {how} and chooses to {action}."
 
 

@@ -90,6 +90,10 @@ class PlannerConfig:
     # Only the reason, never the choice: a pedestrian moving sideways at least this fast (m/s),
     # towards the side opposite to the robot's swerve, is passed behind.
     crossing_speed: float = 0.3
+    # A pedestrian signalling "stop" (info's `gesture`: shown only while it faces the robot, ahead
+    # and near) within this distance of the robot's forward path is yielded to: the robot stops
+    # until the hand comes down. The gesture is the person's request, not a rollout cost.
+    gesture_yield_lateral_m: float = 4.0
 
 
 def _any_risk(risk: np.ndarray) -> bool:
@@ -120,6 +124,12 @@ class OraclePolicy(Policy):
     came from); the same heading at slow speed is ``slow_down``; otherwise ``keep_distance``. A
     side that would contradict the chosen heading (a swerve right of "left" that is still
     "slightly_left") is not named: ``keep_distance``.
+
+    Gestures (info's ``gesture``): a pedestrian ahead signalling "stop" near the robot's path
+    (``gesture_yield_lateral_m``) makes the robot stop, reason ``yield`` with ``gesture: "stop"``,
+    before any rollout is weighed. One waving the robot on ("proceed") is planned round like anyone
+    standing; the reason names it with ``gesture: "proceed"`` when it is the constraining obstacle
+    or the way is otherwise clear (then with no relation: the robot goes on as it was waved to).
     """
 
     name = "oracle"
@@ -135,6 +145,11 @@ class OraclePolicy(Policy):
 
     def decide(self, observation: Mapping[str, Any], info: Mapping[str, Any]) -> Decision:
         truth = frame_truth(observation, info)
+        signalled = self._stop_signal(truth)
+        if signalled is not None:
+            self._last = YIELD_TO_SIGNAL
+            return baseline_decision(YIELD_TO_SIGNAL, reason={"kind": "pedestrian", "id": truth.ped_ids[signalled],
+                                                               "relation": "yield", "gesture": "stop"})
         tolerance = float(info.get("robot", {}).get("goal_tolerance", 0.5))
         costs, obstacle_risk = self._costs(truth, tolerance)
         seek = Action(seek_heading(truth.goal, info.get("camera")), "normal")
@@ -147,7 +162,30 @@ class OraclePolicy(Policy):
             costs = costs + self.planner.w_keep_right * np.maximum(0, HEADINGS.index(seek.heading) - _HEADING_INDEX)
             action = ALL_ACTIONS[int(np.argmin(costs))]
         self._last = action
-        return baseline_decision(action, reason=self._reason(truth, obstacle_risk, action, seek))
+        return baseline_decision(action, reason=self._waved_on(truth, self._reason(truth, obstacle_risk, action, seek)))
+
+    def _stop_signal(self, truth: FrameTruth) -> int | None:
+        """The nearest pedestrian signalling "stop" ahead of the robot near its path, or None."""
+        if "stop" not in truth.ped_gestures:
+            return None
+        near = [k for k, g in enumerate(truth.ped_gestures) if g == "stop" and truth.ped_positions[k, 0] > 0
+                and abs(truth.ped_positions[k, 1]) <= self.planner.gesture_yield_lateral_m]
+        return min(near, key=lambda k: float(np.linalg.norm(truth.ped_positions[k]))) if near else None
+
+    @staticmethod
+    def _waved_on(truth: FrameTruth, reason: dict[str, Any]) -> dict[str, Any]:
+        """``reason``, naming the pedestrian that waves the robot on (the nearest ahead) when the way is
+        otherwise clear, or marking it when that pedestrian is the constraining one."""
+        if "proceed" not in truth.ped_gestures:
+            return reason
+        wavers = [k for k, g in enumerate(truth.ped_gestures) if g == "proceed"]
+        if reason["kind"] == "pedestrian":
+            named = next((k for k in wavers if truth.ped_ids[k] == reason["id"]), None)
+            return {**reason, "gesture": "proceed"} if named is not None else reason
+        if reason["kind"] == "clear":
+            k = min(wavers, key=lambda k: float(np.linalg.norm(truth.ped_positions[k])))
+            return {"kind": "pedestrian", "id": truth.ped_ids[k], "relation": None, "gesture": "proceed"}
+        return reason
 
     def action_costs(self, truth: FrameTruth, goal_tolerance: float = 0.5) -> np.ndarray:
         """Cost of each action of ``ALL_ACTIONS`` (same order)."""
@@ -235,6 +273,9 @@ class OraclePolicy(Policy):
             flat = path.reshape(-1, 2)
             parts.append(point_segment_distance(flat, truth.walls).reshape(n, steps, -1) - truth.robot_radius)
         return np.concatenate(parts, axis=-1)
+
+
+YIELD_TO_SIGNAL = Action("straight", "stop")   # standing still for a raised hand
 
 
 def reason_relation(chosen: Action, seek: Action, lateral_speed: float | None, crossing_speed: float) -> str:

@@ -22,6 +22,7 @@ class FrameTruth:
     ped_radii: np.ndarray  # (N,)
     walls: np.ndarray  # (M, 4) segments [x0, y0, x1, y1]
     ped_ids: tuple[int | None, ...] = ()  # info's pedestrian ids, same order (None where it has none)
+    ped_gestures: tuple[str | None, ...] = ()  # info's `gesture` of each: "stop" | "proceed" | None
 
 
 def _require(mapping: Mapping[str, Any], key: str, where: str) -> Any:
@@ -51,5 +52,7 @@ def frame_truth(observation: Mapping[str, Any], info: Mapping[str, Any]) -> Fram
     walls = np.concatenate([world_to_robot(walls_world[:, :2], *pose), world_to_robot(walls_world[:, 2:], *pose)],
                            axis=1)
     ids = tuple(None if p.get("id") is None else int(p["id"]) for p in peds)
-    return FrameTruth(goal, velocity, float(robot.get("radius", 0.3)), positions, velocities, radii, walls, ids)
+    gestures = tuple(p.get("gesture") for p in peds)
+    return FrameTruth(goal, velocity, float(robot.get("radius", 0.3)), positions, velocities, radii, walls, ids,
+                      gestures)
 
