@@ -2,8 +2,9 @@
 `gesture_range` (scenes/README.md).
 
 A pedestrian of a gesturing flow shows its gesture while the robot is within `gesture_range`
-metres, the robot is in front of the person (within the half-plane the person faces) and the
-person is in front of the robot (the robot has not passed them): the two face each other.
+metres, the robot is in front of the person (within the half-plane the person faces), the
+person is in front of the robot (the robot has not passed them), and no wall stands between them
+(a person round a corner cannot signal to the robot): the two face each other.
 - "stop": a raised palm towards the robot; the person keeps walking (crosses) by the social
   force model. Once across the robot's path the robot is behind them, and the hand comes down.
 - "proceed": the person stands where they are (their desired speed is zero) and waves the robot
@@ -19,11 +20,15 @@ import numpy as np
 from numba import njit
 
 from .scene import GESTURE_KINDS, SceneSpec
+from .visibility import _behind_wall
 
 NONE, STOP, PROCEED = 0, 1, 2
 CODES = {"none": NONE, "stop": STOP, "proceed": PROCEED}
 NAMES = (None, *GESTURE_KINDS)   # code -> the ground-truth value (None: no gesture)
 assert NAMES[STOP] == "stop" and NAMES[PROCEED] == "proceed"
+# the sight line between the two, for walls and props: from the person's eyes to the robot's camera
+# (about 1 m up), so a bench or a bollard does not cut it and a wall does
+EYE_HEIGHT, ROBOT_HEIGHT = 1.5, 1.0
 
 
 class Gestures:
@@ -36,12 +41,13 @@ class Gestures:
         self.range = np.array([spec.flows[f].gesture_range for f in crowd.flow.tolist()], float)
         self.active = np.zeros(crowd.n, np.int64)    # the gesture code shown now
         self.bearing = np.zeros(crowd.n)             # the robot's direction from the person's facing (rad, CCW)
+        self._walls, self._wall_heights = spec.obstacle_segments, spec.obstacle_heights
 
     def update(self, robot_x: float, robot_y: float, robot_yaw: float) -> None:
         """Who gestures at the robot's pose; those waving the robot on stand still (from the next step)."""
         c = self.crowd
-        _update(c.positions, c.facing, self.kind, self.range, robot_x, robot_y, robot_yaw, self.active,
-                self.bearing)
+        _update(c.positions, c.facing, self.kind, self.range, robot_x, robot_y, robot_yaw, self._walls,
+                self._wall_heights, self.active, self.bearing)
         c.hold(self.active == PROCEED)
 
     def labels(self) -> list[str | None]:
@@ -54,8 +60,10 @@ class Gestures:
 
 
 @njit(cache=True)
-def _update(pos, facing, kind, reach, rx, ry, ryaw, active, bearing):
+def _update(pos, facing, kind, reach, rx, ry, ryaw, walls, wall_heights, active, bearing):
     cy, sy = math.cos(ryaw), math.sin(ryaw)
+    robot = np.array([rx, ry, ROBOT_HEIGHT])
+    eye = np.empty(3)
     for i in range(len(pos)):
         active[i] = NONE
         if kind[i] == NONE:
@@ -64,6 +72,9 @@ def _update(pos, facing, kind, reach, rx, ry, ryaw, active, bearing):
         cf, sf = math.cos(facing[i]), math.sin(facing[i])
         robot_in_front = cf * dx + sf * dy > 0.0
         person_in_front = -(cy * dx + sy * dy) > 0.0
-        if robot_in_front and person_in_front and dx * dx + dy * dy <= reach[i] * reach[i]:
+        if not (robot_in_front and person_in_front and dx * dx + dy * dy <= reach[i] * reach[i]):
+            continue
+        eye[0], eye[1], eye[2] = pos[i, 0], pos[i, 1], EYE_HEIGHT
+        if not _behind_wall(eye, robot, walls, wall_heights):
             active[i] = kind[i]
             bearing[i] = math.atan2(cf * dy - sf * dx, cf * dx + sf * dy)

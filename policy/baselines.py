@@ -90,10 +90,6 @@ class PlannerConfig:
     # Only the reason, never the choice: a pedestrian moving sideways at least this fast (m/s),
     # towards the side opposite to the robot's swerve, is passed behind.
     crossing_speed: float = 0.3
-    # A pedestrian signalling "stop" (info's `gesture`: shown only while it faces the robot, ahead
-    # and near) within this distance of the robot's forward path is yielded to: the robot stops
-    # until the hand comes down. The gesture is the person's request, not a rollout cost.
-    gesture_yield_lateral_m: float = 4.0
 
 
 def _any_risk(risk: np.ndarray) -> bool:
@@ -125,9 +121,10 @@ class OraclePolicy(Policy):
     side that would contradict the chosen heading (a swerve right of "left" that is still
     "slightly_left") is not named: ``keep_distance``.
 
-    Gestures (info's ``gesture``): a pedestrian ahead signalling "stop" near the robot's path
-    (``gesture_yield_lateral_m``) makes the robot stop, reason ``yield`` with ``gesture: "stop"``,
-    before any rollout is weighed. One waving the robot on ("proceed") is planned round like anyone
+    Gestures (info's ``gesture``): a pedestrian signalling "stop" (the env shows it only while the
+    person is ahead of the robot, within the scene's ``gesture_range`` and facing it) makes the
+    robot stop until the hand comes down, reason ``yield`` with ``gesture: "stop"``, before any
+    rollout is weighed: the person's request, not a cost to trade. One waving the robot on ("proceed") is planned round like anyone
     standing; the reason names it with ``gesture: "proceed"`` when it is the constraining obstacle
     or the way is otherwise clear (then with no relation: the robot goes on as it was waved to).
     """
@@ -164,13 +161,11 @@ class OraclePolicy(Policy):
         self._last = action
         return baseline_decision(action, reason=self._waved_on(truth, self._reason(truth, obstacle_risk, action, seek)))
 
-    def _stop_signal(self, truth: FrameTruth) -> int | None:
-        """The nearest pedestrian signalling "stop" ahead of the robot near its path, or None."""
-        if "stop" not in truth.ped_gestures:
-            return None
-        near = [k for k, g in enumerate(truth.ped_gestures) if g == "stop" and truth.ped_positions[k, 0] > 0
-                and abs(truth.ped_positions[k, 1]) <= self.planner.gesture_yield_lateral_m]
-        return min(near, key=lambda k: float(np.linalg.norm(truth.ped_positions[k]))) if near else None
+    @staticmethod
+    def _stop_signal(truth: FrameTruth) -> int | None:
+        """The nearest pedestrian signalling "stop", or None."""
+        raised = [k for k, g in enumerate(truth.ped_gestures) if g == "stop"]
+        return min(raised, key=lambda k: float(np.linalg.norm(truth.ped_positions[k]))) if raised else None
 
     @staticmethod
     def _waved_on(truth: FrameTruth, reason: dict[str, Any]) -> dict[str, Any]:
