@@ -129,7 +129,8 @@ class Frame:
     action: str | None = None                         # scene action known for this frame (automatic round 2)
     goal: tuple[float, float] | None = None           # the robot's goal, world x, y (m); None: unknown
     # Why `action` was chosen (the planner's reason): {"kind": "pedestrian" | "wall" | "clear",
-    # "id": track id or None, "relation": a labeler.vocab.RELATIONS code or None}; None: unknown.
+    # "id": track id or None, "relation": a labeler.vocab.RELATIONS code or None, and "gesture":
+    # "stop" | "proceed" when that pedestrian signals to the robot}; None: unknown.
     reason: dict[str, Any] | None = None
 
 

@@ -54,7 +54,8 @@ class Decision:
     image: np.ndarray | None = None
     command: np.ndarray | None = None
     # Why: {"kind": "pedestrian" | "wall" | "clear", "id": track id or None, "relation": a code of
-    # labeler.vocab.RELATIONS or None}; the dataset builds its explanation from it. None: not known.
+    # labeler.vocab.RELATIONS or None, and "gesture": "stop" | "proceed" when the named pedestrian
+    # signals}; the dataset builds its explanation from it. None: not known.
     reason: dict[str, Any] | None = None
     error: str | None = None            # see PolicyOutput.error
     latency_s: float | None = None      # see PolicyOutput.latency_s
