@@ -56,6 +56,7 @@ ROBOT_REPULSION = 4.0        # m/s^2 at contact
 ROBOT_REPULSION_RANGE = 0.6  # m, decay length of the (anticipated) surface distance
 ROBOT_LOOKAHEAD = 1.0        # s: people avoid where the robot is heading, not only where it is
 FACING_MIN_SPEED = 0.1       # m/s; slower pedestrians keep their last facing
+HOLD_DECELERATION = 2.5      # m/s^2: how fast a person told to wait (Crowd.hold) comes to a stand
 
 
 class RobotRepulsion:
@@ -203,22 +204,22 @@ class Crowd:
         return self.speeds > FACING_MIN_SPEED
 
     def hold(self, still: np.ndarray) -> None:
-        """Pedestrians in ``still`` (bool, one per pedestrian) stand where they are from the next
-        step on, the others walk at their preferred speed: someone waiting at a crossing
-        (autospatial_sim/gestures.py). Only changes are written: the speeds the model caps at.
-        A held person's desired speed is zero: the model slows them within a step, then they stand."""
+        """Pedestrians in ``still`` (bool, one per pedestrian) come to a stand and stay there, the
+        others walk at their preferred speed: someone waiting at a crossing (gestures.py). Called
+        before each step; a held person's speed cap (the model's max speed, which is also its
+        desired speed) drops by `HOLD_DECELERATION` a step, so they stop within about half a second."""
         held = self._held
-        changed = np.flatnonzero(still != held)
-        if not len(changed):
+        if not (held.any() or still.any()):
             return
         initial, maximum = self.sim.speed_limits()
-        for i in changed.tolist():
+        for i in np.flatnonzero(still | held).tolist():
             if still[i]:
-                initial[i] = 0.0     # the cap after this step: zero
-            else:
+                cap = max(self.speeds[i] - HOLD_DECELERATION * self.dt, 0.0)
+                initial[i], maximum[i] = cap / MAX_SPEED_MULTIPLIER, cap   # this step, and after it
+            else:   # released: walking again
                 initial[i] = self.preferred[i] / MAX_SPEED_MULTIPLIER
                 maximum[i] = self.preferred[i]
-        held[changed] = still[changed]
+        held[:] = still
 
     def _handle_arrivals(self) -> list[Arrival]:
         """New goals (walk back and forth) or new people, as the scene's `on_goal` says."""

@@ -164,7 +164,10 @@ def test_the_oracle_goes_first_when_waved_on_and_the_person_waits(seed):
     assert len(waving) >= 5
     assert all(r["action"].speed != "stop" for r in waving)
     assert all(r["reason"]["gesture"] == "proceed" and r["reason"]["id"] == 0 for r in waving)
-    assert all(r["speed"] < 0.05 for r in waving[2:])              # standing while it waves
+    # it comes to a stand within half a second, slowing step by step, and stands while it waves
+    speeds = [r["speed"] for r in waving[:4]]
+    assert speeds == sorted(speeds, reverse=True) and speeds[1] < speeds[0] - 0.3
+    assert all(r["speed"] < 0.05 for r in waving[3:])
     assert str(result.outcome) == "goal"
     # the robot was past the crossing before the person stepped onto its path
     crossing = next(r for r in rows if r["person"][1] >= 0.0)
@@ -256,3 +259,21 @@ def test_both_crowd_backends_hold_the_waiting_person_alike():
         assert sum(r["gesture"] == "proceed" for r in trace.rows) >= 5
     assert tracks[0].shape == tracks[1].shape
     np.testing.assert_allclose(tracks[0], tracks[1], atol=1e-6)
+
+
+def test_the_same_seed_gives_the_same_gesture_images():
+    runs = []
+    for _ in range(2):
+        env = autospatial_sim.make_env(PROCEED, camera=CameraConfig(width=96, height=72), renderer="tiny")
+        obs, info = env.reset(seed=4)
+        images, shown = [], 0
+        try:
+            for _ in range(34):
+                obs, _, _, _, info = env.step(np.array([1.0, 0.0], np.float32))
+                images.append(obs["image"].copy())
+                shown += info["pedestrians"][0]["gesture"] == "proceed" and info["pedestrians"][0]["bbox"] is not None
+        finally:
+            env.close()
+        runs.append((np.stack(images), shown))
+    assert runs[0][1] >= 3                                   # the waving person was in the pictures
+    assert np.array_equal(runs[0][0], runs[1][0])
