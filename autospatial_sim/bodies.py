@@ -175,7 +175,7 @@ def _shirt_texture(client, style: dict) -> int | None:
 class HumanoidBody:
     kind = "humanoid"
 
-    def __init__(self, client, style: dict):
+    def __init__(self, client, style: dict, arms: bool = True):  # always has its arms
         self.client = client
         self.scale = REFERENCE_SCALE * style["height"] / REFERENCE_HEIGHT
         with quiet_native_output():
@@ -227,7 +227,7 @@ class CapsuleBody:
     kind = "capsule"
     RADIUS = BODY_RADIUS
 
-    def __init__(self, client, style: dict):
+    def __init__(self, client, style: dict, arms: bool = False):  # never has any
         self.client = client
         self.height = style["height"]
         length = self.height - 2 * self.RADIUS
@@ -260,11 +260,16 @@ class PersonBody:
     """The fast crowd body that still reads as a person: legs that swing with the distance walked,
     a torso wider than deep, a head with hair at the back (so it shows which way the person faces)
     and a bag on some backs. One rigid multibody with two hip joints: a fraction of the humanoid's
-    cost, about the capsule's."""
+    cost, about the capsule's. With ``arms`` (scenes with gestures) a right arm hangs at the side on
+    a shoulder joint, to raise (stop) or swing (proceed); without, the body is as it always was."""
     kind = "person"
     SWING = 0.4   # rad, hip swing amplitude at walking pace
+    ARM_LINK = 5  # after head, hair, two legs and the bag
+    # shoulder angles about the body's lateral axis (0: hanging, -pi/2: pointing forward)
+    STOP_ARM = -math.radians(150.0)                             # up and forward, hand above the head
+    WAVE_ARM = (-math.radians(65.0), -math.radians(110.0))      # swung about shoulder height
 
-    def __init__(self, client, style: dict):
+    def __init__(self, client, style: dict, arms: bool = False):
         self.client = client
         H, w = style["height"], style["width"]
         self.height = H
@@ -289,6 +294,12 @@ class PersonBody:
             (leg, [0, -0.09 * w, 0.5 * H], p.JOINT_REVOLUTE),
             (bag, [-0.11 - 0.07, 0, torso_z + 0.02 * H], p.JOINT_FIXED),
         ]
+        self.arms = arms
+        if arms:
+            arm_half = [0.04, 0.04, 0.17 * H]
+            arm = shape(p.GEOM_BOX, halfExtents=arm_half, visualFramePosition=[0, 0, -arm_half[2]])
+            links.append((arm, [0, -(torso_half[1] + arm_half[1]), torso_z + torso_half[2] - 0.02 * H],
+                          p.JOINT_REVOLUTE))
         n = len(links)
         self.uid = client.createMultiBody(
             baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=torso, basePosition=[0, 0, -10],
@@ -311,15 +322,27 @@ class PersonBody:
             c.changeVisualShape(self.uid, leg, rgbaColor=[*style["trousers"], 1.0])
         # no bag: the same colour as the shirt, a slightly deeper back
         c.changeVisualShape(self.uid, 4, rgbaColor=[*(style["bag"] or style["shirt"]), 1.0])
+        if self.arms:   # a bare arm: it stands out against the shirt
+            c.changeVisualShape(self.uid, self.ARM_LINK, rgbaColor=[*style["skin"], 1.0])
 
     def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool,
                  gesture: tuple[str, float] | None = None, t: float = 0.0) -> None:
-        """No arms either (the fast body): a gesture is in the ground truth only; use the humanoid to see it."""
+        """``gesture`` (kind, bearing) raises or swings the right arm of a body built with ``arms``
+        (towards the front, whatever the bearing: one shoulder joint); ``t`` phases the swing."""
         c = self.client
         c.resetBasePositionAndOrientation(self.uid, [x, y, 0.0], p.getQuaternionFromEuler([0, 0, yaw]))
         swing = self.SWING * math.sin(2 * math.pi * walked / self.stride) if moving else 0.0
         c.resetJointState(self.uid, 2, swing)
         c.resetJointState(self.uid, 3, -swing)
+        if self.arms:
+            if gesture is None:
+                shoulder = -swing   # swings against the right leg
+            elif gesture[0] == "stop":
+                shoulder = self.STOP_ARM
+            else:
+                low, high = self.WAVE_ARM
+                shoulder = low + (high - low) * (0.5 - 0.5 * math.cos(2 * math.pi * t / WAVE_PERIOD))
+            c.resetJointState(self.uid, self.ARM_LINK, shoulder)
 
 
 BODY_TYPES = {"humanoid": HumanoidBody, "capsule": CapsuleBody, "person": PersonBody}

@@ -7,7 +7,7 @@ person is in front of the robot (the robot has not passed them), and no wall sta
 (a person round a corner cannot signal to the robot): the two face each other.
 - "stop": a raised palm towards the robot; the person keeps walking (crosses) by the social
   force model. Once across the robot's path the robot is behind them, and the hand comes down.
-- "proceed": the person stands where they are (their desired speed is zero) and waves the robot
+- "proceed": the person comes to a stand where they are (Crowd.hold) and waves the robot
   on; once the robot has passed them they walk on.
 The current gesture is ground truth (info["pedestrians"][k]["gesture"]) and drives the humanoid's
 arm (bodies.py). Scenes without a gesturing flow never build this.

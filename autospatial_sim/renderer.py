@@ -139,7 +139,8 @@ class WorldRenderer:
                            "lightDiffuseCoeff": lk.diffuse, "lightSpecularCoeff": 0.05}
             self._build_campus(spec, lk)
         body_type = BODY_TYPES[spec.body]
-        self.bodies = [body_type(c, style) for style in styles]
+        # arms for the person body only where someone may gesture: other scenes' bodies stay as they were
+        self.bodies = [body_type(c, style, arms=spec.gestures) for style in styles]
         self._heights = np.array([b.height for b in self.bodies])
         self._faces, self._face_heights = spec.obstacle_segments, spec.obstacle_heights
         # pedestrians are created last, so their body ids are one contiguous run

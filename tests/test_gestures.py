@@ -2,6 +2,7 @@
 in the image, in the ground truth, in labels.jsonl and the VQA text, and the oracle respects it."""
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 
@@ -277,3 +278,22 @@ def test_the_same_seed_gives_the_same_gesture_images():
         runs.append((np.stack(images), shown))
     assert runs[0][1] >= 3                                   # the waving person was in the pictures
     assert np.array_equal(runs[0][0], runs[1][0])
+
+
+def test_the_person_body_raises_its_arm_in_gesture_scenes_only():
+    plain_spec = one_person()
+    spec = one_person("stop")
+    boxes = {}
+    for name, s, gesture in (("plain", plain_spec, None), ("hanging", spec, None), ("stop", spec, ("stop", 0.0))):
+        world = WorldRenderer(CAMERA, "tiny")
+        try:
+            world.build(dataclasses.replace(s, body="person"), 1, np.random.default_rng(0))
+            world.set_pedestrians(np.array([[3.0, 0.0]]), np.array([math.pi]), np.zeros(1), np.zeros(1, bool),
+                                  None if gesture is None else [gesture], 0.0)
+            boxes[name] = world.render(camera_in_world(0.0, 0.0, 0.0, CAMERA.T_robot_camera))[1][0]
+            arms = world.bodies[0].arms
+        finally:
+            world.close()
+        assert arms == s.gestures     # a body without gestures is built as it always was: no arm link
+    assert boxes["hanging"][1] == boxes["plain"][1]      # a hanging arm adds nothing above the shoulders
+    assert boxes["stop"][1] < boxes["plain"][1] - 3      # the raised arm reaches above the head
