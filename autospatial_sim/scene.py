@@ -329,6 +329,9 @@ def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
     flows = []
     for i, flow in enumerate(peds["flow"]):
         f = _read_table(flow, FLOW_FIELDS, f"pedestrians.flow[{i}]", source)
+        if "gesture_range" in flow and f["gesture"] == "none":
+            raise SceneError(f"{source}: field 'pedestrians.flow[{i}].gesture_range' needs a gesture "
+                             f"('stop' or 'proceed')")
         if f["goal"] is None and not f["standing"]:
             raise SceneError(f"{source}: missing field 'pedestrians.flow[{i}].goal' (only standing flows may omit it)")
         flows.append(FlowSpec(

@@ -111,6 +111,8 @@ def test_scene_fields_are_checked():
         one_person("wave")
     with pytest.raises(SceneError, match=r"pedestrians.flow\[0\].gesture_range' must be <= 30"):
         one_person("stop", gesture_range=100.0)
+    with pytest.raises(SceneError, match=r"pedestrians.flow\[0\].gesture_range' needs a gesture"):
+        one_person("none", gesture_range=3.0)
     assert not load_scene("crossing").gestures and load_scene(WAIT).gestures
 
 
