@@ -90,6 +90,54 @@ def clip_table() -> list[tuple[float, list[list[float]]]]:
     return [clip_pose(k / CLIP_TABLE_SIZE) for k in range(CLIP_TABLE_SIZE)]
 
 
+# Gestures (autospatial_sim/gestures.py), posed on the humanoid's arm on the robot's side, in the
+# URDF's chest frame (Y up: x forward, y up, z to the person's right; a hanging arm points -y)
+ARM_JOINT_NAMES = {"right": ("right_shoulder", "right_elbow"), "left": ("left_shoulder", "left_elbow")}
+GESTURE_MAX_OUTWARD = math.radians(80.0)   # how far round to the side the arm points at the robot
+STOP_ELEVATION = math.radians(30.0)        # upper arm above horizontal; the forearm is vertical: palm out, hand high
+WAVE_ELEVATION = math.radians(-15.0)       # waving on: the arm near shoulder height, nearly straight,
+WAVE_ELBOW = math.radians(25.0)
+WAVE_SWEEP = math.radians(70.0)            # swept from the robot towards the person's front and back
+WAVE_PERIOD = 1.2                          # s per sweep back and forth
+
+
+def _axis_quaternion(axis, angle: float) -> np.ndarray:
+    half = angle / 2
+    return np.array([*(np.asarray(axis, float) * math.sin(half)), math.cos(half)])
+
+
+def _multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of xyzw quaternions: the rotation b, then a."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+
+def gesture_arm(gesture: str, bearing: float, t: float) -> tuple[str, list[float], float]:
+    """The arm that signals and its pose: (side, shoulder quaternion xyzw in the chest frame, elbow
+    angle rad). ``bearing``: the robot's direction from the person's facing (rad, counter-clockwise,
+    so > 0 is on their left); ``t``: seconds, the phase of a wave.
+
+    "stop": the upper arm raised towards the robot, the forearm upright: the palm faces the robot
+    and the hand is above the shoulder. "proceed": the arm near shoulder height sweeping from the
+    robot round towards the person's front and back (waving it on)."""
+    side = "right" if bearing <= 0 else "left"
+    outward = min(abs(bearing), GESTURE_MAX_OUTWARD)
+    if gesture == "stop":
+        elevation, elbow, azimuth = STOP_ELEVATION, math.pi / 2 - STOP_ELEVATION, outward
+    elif gesture == "proceed":
+        sweep = 0.5 - 0.5 * math.cos(2 * math.pi * t / WAVE_PERIOD)   # 0 .. 1 .. 0
+        elevation, elbow, azimuth = WAVE_ELEVATION, WAVE_ELBOW, outward - WAVE_SWEEP * sweep
+    else:
+        raise ValueError(f"unknown gesture {gesture!r} (stop or proceed)")
+    # raise the hanging arm forward (about the person's right axis z), then turn it to the side
+    # about the vertical: towards +z (right) is a negative turn about y, towards -z (left) positive
+    turn = -azimuth if side == "right" else azimuth
+    q = _multiply(_axis_quaternion((0, 1, 0), turn), _axis_quaternion((0, 0, 1), math.pi / 2 + elevation))
+    return side, q.tolist(), elbow
+
+
 def _jitter(rng: np.random.Generator, colour, spread: float) -> tuple[float, float, float]:
     return tuple(float(np.clip(c * (1 + rng.uniform(-spread, spread)), 0.0, 1.0)) for c in colour)
 
@@ -127,13 +175,14 @@ def _shirt_texture(client, style: dict) -> int | None:
 class HumanoidBody:
     kind = "humanoid"
 
-    def __init__(self, client, style: dict):
+    def __init__(self, client, style: dict, arms: bool = True):  # always has its arms
         self.client = client
         self.scale = REFERENCE_SCALE * style["height"] / REFERENCE_HEIGHT
         with quiet_native_output():
             self.uid = client.loadURDF(HUMANOID_URDF, [0, 0, -10], Y_UP_TO_Z_UP, globalScaling=self.scale,
                                        useFixedBase=True)
         self.height = style["height"]
+        self._arm_slots = _arm_slots(client, self.uid)
         self.apply_style(style)
 
     def apply_style(self, style: dict) -> None:
@@ -144,17 +193,33 @@ class HumanoidBody:
             else:
                 self.client.changeVisualShape(self.uid, link, textureUniqueId=-1, rgbaColor=[*style[part], 1.0])
 
-    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool) -> None:
+    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool,
+                 gesture: tuple[str, float] | None = None, t: float = 0.0) -> None:
+        """``gesture``: (kind, bearing of the robot) from gestures.py, layered on the walk or stand
+        pose; ``t``: seconds, the phase of a wave."""
         factor = self.scale / REFERENCE_SCALE
         if moving:
             phase = (walked / (walk_clip()[2] * factor)) % 1.0
             z, joint_values = clip_table()[int(phase * CLIP_TABLE_SIZE) % CLIP_TABLE_SIZE]
         else:
             z, joint_values = STANDING_ROOT_HEIGHT, STANDING_POSE
+        if gesture is not None:
+            side, shoulder, elbow = gesture_arm(gesture[0], gesture[1], t)
+            shoulder_slot, elbow_slot = self._arm_slots[side]
+            joint_values = list(joint_values)   # the table's lists are shared by every body
+            joint_values[shoulder_slot], joint_values[elbow_slot] = shoulder, [elbow]
         z *= factor
         orientation = p.multiplyTransforms([0, 0, 0], p.getQuaternionFromEuler([0, 0, yaw]), [0, 0, 0], Y_UP_TO_Z_UP)[1]
         self.client.resetBasePositionAndOrientation(self.uid, [x, y, z], orientation)
         self.client.resetJointStatesMultiDof(self.uid, JOINT_INDICES, joint_values)
+
+
+def _arm_slots(client, uid: int) -> dict[str, tuple[int, int]]:
+    """Where each arm's shoulder and elbow are in the clip's joint list (``JOINT_INDICES``), found
+    by joint name, so the gesture poses the arm whatever order the URDF's links were loaded in."""
+    index = {client.getJointInfo(uid, j)[1].decode(): j for j in range(client.getNumJoints(uid))}
+    return {side: tuple(JOINT_INDICES.index(index[name]) for name in names)
+            for side, names in ARM_JOINT_NAMES.items()}
 
 
 class CapsuleBody:
@@ -162,7 +227,7 @@ class CapsuleBody:
     kind = "capsule"
     RADIUS = BODY_RADIUS
 
-    def __init__(self, client, style: dict):
+    def __init__(self, client, style: dict, arms: bool = False):  # never has any
         self.client = client
         self.height = style["height"]
         length = self.height - 2 * self.RADIUS
@@ -184,7 +249,9 @@ class CapsuleBody:
         self.client.changeVisualShape(self.uid, -1, rgbaColor=[*style["shirt"], 1.0])
         self.client.changeVisualShape(self.uid, 0, rgbaColor=[*style["skin"], 1.0])
 
-    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool) -> None:
+    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool,
+                 gesture: tuple[str, float] | None = None, t: float = 0.0) -> None:
+        """A capsule has no arms: a gesture is in the ground truth only."""
         self.client.resetBasePositionAndOrientation(
             self.uid, [x, y, self.height / 2], p.getQuaternionFromEuler([0, 0, yaw]))
 
@@ -193,11 +260,16 @@ class PersonBody:
     """The fast crowd body that still reads as a person: legs that swing with the distance walked,
     a torso wider than deep, a head with hair at the back (so it shows which way the person faces)
     and a bag on some backs. One rigid multibody with two hip joints: a fraction of the humanoid's
-    cost, about the capsule's."""
+    cost, about the capsule's. With ``arms`` (scenes with gestures) a right arm hangs at the side on
+    a shoulder joint, to raise (stop) or swing (proceed); without, the body is as it always was."""
     kind = "person"
     SWING = 0.4   # rad, hip swing amplitude at walking pace
+    ARM_LINK = 5  # after head, hair, two legs and the bag
+    # shoulder angles about the body's lateral axis (0: hanging, -pi/2: pointing forward)
+    STOP_ARM = -math.radians(150.0)                             # up and forward, hand above the head
+    WAVE_ARM = (-math.radians(65.0), -math.radians(110.0))      # swung about shoulder height
 
-    def __init__(self, client, style: dict):
+    def __init__(self, client, style: dict, arms: bool = False):
         self.client = client
         H, w = style["height"], style["width"]
         self.height = H
@@ -222,6 +294,12 @@ class PersonBody:
             (leg, [0, -0.09 * w, 0.5 * H], p.JOINT_REVOLUTE),
             (bag, [-0.11 - 0.07, 0, torso_z + 0.02 * H], p.JOINT_FIXED),
         ]
+        self.arms = arms
+        if arms:
+            arm_half = [0.04, 0.04, 0.17 * H]
+            arm = shape(p.GEOM_BOX, halfExtents=arm_half, visualFramePosition=[0, 0, -arm_half[2]])
+            links.append((arm, [0, -(torso_half[1] + arm_half[1]), torso_z + torso_half[2] - 0.02 * H],
+                          p.JOINT_REVOLUTE))
         n = len(links)
         self.uid = client.createMultiBody(
             baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=torso, basePosition=[0, 0, -10],
@@ -244,13 +322,27 @@ class PersonBody:
             c.changeVisualShape(self.uid, leg, rgbaColor=[*style["trousers"], 1.0])
         # no bag: the same colour as the shirt, a slightly deeper back
         c.changeVisualShape(self.uid, 4, rgbaColor=[*(style["bag"] or style["shirt"]), 1.0])
+        if self.arms:   # a bare arm: it stands out against the shirt
+            c.changeVisualShape(self.uid, self.ARM_LINK, rgbaColor=[*style["skin"], 1.0])
 
-    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool) -> None:
+    def set_pose(self, x: float, y: float, yaw: float, walked: float, moving: bool,
+                 gesture: tuple[str, float] | None = None, t: float = 0.0) -> None:
+        """``gesture`` (kind, bearing) raises or swings the right arm of a body built with ``arms``
+        (towards the front, whatever the bearing: one shoulder joint); ``t`` phases the swing."""
         c = self.client
         c.resetBasePositionAndOrientation(self.uid, [x, y, 0.0], p.getQuaternionFromEuler([0, 0, yaw]))
         swing = self.SWING * math.sin(2 * math.pi * walked / self.stride) if moving else 0.0
         c.resetJointState(self.uid, 2, swing)
         c.resetJointState(self.uid, 3, -swing)
+        if self.arms:
+            if gesture is None:
+                shoulder = -swing   # swings against the right leg
+            elif gesture[0] == "stop":
+                shoulder = self.STOP_ARM
+            else:
+                low, high = self.WAVE_ARM
+                shoulder = low + (high - low) * (0.5 - 0.5 * math.cos(2 * math.pi * t / WAVE_PERIOD))
+            c.resetJointState(self.uid, self.ARM_LINK, shoulder)
 
 
 BODY_TYPES = {"humanoid": HumanoidBody, "capsule": CapsuleBody, "person": PersonBody}

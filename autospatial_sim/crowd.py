@@ -56,6 +56,7 @@ ROBOT_REPULSION = 4.0        # m/s^2 at contact
 ROBOT_REPULSION_RANGE = 0.6  # m, decay length of the (anticipated) surface distance
 ROBOT_LOOKAHEAD = 1.0        # s: people avoid where the robot is heading, not only where it is
 FACING_MIN_SPEED = 0.1       # m/s; slower pedestrians keep their last facing
+HOLD_DECELERATION = 2.5      # m/s^2: how fast a person told to wait (Crowd.hold) comes to a stand
 
 
 @dataclass(frozen=True)
@@ -192,6 +193,7 @@ class Crowd:
         self.walked = np.zeros(n)  # distance walked, drives the gait phase
         self._reached = np.zeros(n, bool)
         self._steered = np.zeros(n, bool)  # goals set from outside every step (autospatial_sim/task.py)
+        self._held = np.zeros(n, bool)  # standing by `hold` (a gesture), whatever their flow
         self.robot_xy, self.robot_velocity = np.asarray(instance.robot_start, float), np.zeros(2)
 
         pos = np.array([s.position for s in starts], float).reshape(-1, 2)
@@ -301,6 +303,22 @@ class Crowd:
     @property
     def moving(self) -> np.ndarray:
         return self.speeds > FACING_MIN_SPEED
+
+    def hold(self, still: np.ndarray) -> None:
+        """Pedestrians in ``still`` (bool, one per pedestrian) come to a stand and stay there, the
+        others walk at their preferred speed: someone waiting at a crossing (gestures.py). Called
+        before each step; a held person's speed cap (the model's max speed, which is also its
+        desired speed) drops by `HOLD_DECELERATION` a step, so they stop within about half a second."""
+        held = self._held
+        if not (held.any() or still.any()):
+            return
+        for i in np.flatnonzero(still | held).tolist():
+            if still[i]:
+                cap = max(self.speeds[i] - HOLD_DECELERATION * self.dt, 0.0)
+                self.sim.set_speeds(np.array([i]), np.array([cap]))   # this step, and after it
+            else:   # released: walking again
+                self.sim.set_speeds(np.array([i]), self.preferred[[i]])
+        held[:] = still
 
     def _handle_arrivals(self) -> list[Arrival]:
         """New goals (walk back and forth) or new people, as the scene's `on_goal` says."""

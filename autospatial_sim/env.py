@@ -17,6 +17,7 @@ from autospatial_common.geometry import point_segment_distance
 from .camera import CameraConfig, camera_in_world
 from .crowd import Crowd
 from .replay import ReplayCrowd
+from .gestures import Gestures
 from .renderer import WorldRenderer
 from .robot import Robot
 from .scene import CROWD_BACKENDS, SceneSpec, load_scene, sample_scene
@@ -122,6 +123,9 @@ class SocialNavEnv(gym.Env):
         self.task = TaskTracker(self.scene.task, self.crowd, self.goal) if self.scene.task.active else None
         if self.task:
             self.goal = self.task.goal(self.crowd, self.robot.xy)
+        # only scenes whose flows gesture pay for it (no draw from rng: other scenes' episodes are as they were)
+        self.gestures = Gestures(self.scene, self.crowd) if self.scene.gestures else None
+        self._update_gestures()
         # looks (clothes, heights) get their own stream, drawn whether or not there is a camera,
         # so turning the camera on never changes how the episode unfolds
         self._looks_rng = np.random.default_rng(int(rng.integers(2**63)))
@@ -169,6 +173,7 @@ class SocialNavEnv(gym.Env):
                     self.world.restyle(arrival.index, self._looks_rng)
         self.t += self.dt
         self.steps += 1
+        self._update_gestures()
 
         table, touching = self._pedestrian_table()
         collisions = self._collisions(touching)
@@ -215,6 +220,10 @@ class SocialNavEnv(gym.Env):
             hits.append("wall")
         return hits
 
+    def _update_gestures(self) -> None:
+        if self.gestures is not None:
+            self.gestures.update(self.robot.x, self.robot.y, self.robot.yaw)
+
     def camera_pose(self) -> np.ndarray:
         return camera_in_world(self.robot.x, self.robot.y, self.robot.yaw, self.camera.T_robot_camera)
 
@@ -224,15 +233,20 @@ class SocialNavEnv(gym.Env):
         n = crowd.n
         boxes: list = [None] * n
         visible = np.zeros(n)
+        gestures = self.gestures
         if self.world:
-            self.world.set_pedestrians(crowd.positions, crowd.facing, crowd.walked, crowd.moving)
+            self.world.set_pedestrians(crowd.positions, crowd.facing, crowd.walked, crowd.moving,
+                                       gestures.poses() if gestures is not None else None, self.t)
             self._image, boxes = self.world.render(T_wc)
             visible = self.world.visible_fractions(T_wc, crowd.positions)
         radius = crowd.radius
+        signs = gestures.labels() if gestures is not None else [None] * n
         pedestrians = [{"id": i, "position": p, "velocity": v, "bbox": b, "visible_fraction": f, "group": g,
-                        "radius": radius, "world_position": wp, "world_velocity": wv, "profile": kind}
-                       for i, (p, v, wp, wv), b, f, g, kind in zip(crowd.ids.tolist(), table.tolist(), boxes,
-                                                                   visible.tolist(), crowd.groups, crowd.profiles)]
+                        "radius": radius, "world_position": wp, "world_velocity": wv, "profile": kind,
+                        "gesture": sign}
+                       for i, (p, v, wp, wv), b, f, g, kind, sign in zip(crowd.ids.tolist(), table.tolist(), boxes,
+                                                                         visible.tolist(), crowd.groups, crowd.profiles,
+                                                                         signs)]
         if crowd.present is not None:  # a replay's empty slots are nobody
             pedestrians = [p for p, here in zip(pedestrians, crowd.present.tolist()) if here]
         info: dict[str, Any] = {

@@ -139,7 +139,8 @@ class WorldRenderer:
                            "lightDiffuseCoeff": lk.diffuse, "lightSpecularCoeff": 0.05}
             self._build_campus(spec, lk)
         body_type = BODY_TYPES[spec.body]
-        self.bodies = [body_type(c, style) for style in styles]
+        # arms for the person body only where someone may gesture: other scenes' bodies stay as they were
+        self.bodies = [body_type(c, style, arms=spec.gestures) for style in styles]
         self._heights = np.array([b.height for b in self.bodies])
         self._faces, self._face_heights = spec.obstacle_segments, spec.obstacle_heights
         # pedestrians are created last, so their body ids are one contiguous run
@@ -275,10 +276,18 @@ class WorldRenderer:
         self.bodies[index].apply_style(random_style(rng))
 
     # ---------------------------------------------------------------- per step
-    def set_pedestrians(self, positions: np.ndarray, yaws: np.ndarray, walked: np.ndarray, moving: np.ndarray) -> None:
-        for body, (x, y), yaw, w, m in zip(self.bodies, positions.tolist(), yaws.tolist(), walked.tolist(),
-                                           moving.tolist()):
-            body.set_pose(x, y, yaw, w, m)
+    def set_pedestrians(self, positions: np.ndarray, yaws: np.ndarray, walked: np.ndarray, moving: np.ndarray,
+                        gestures: list | None = None, t: float = 0.0) -> None:
+        """Pose every body; ``gestures`` (gestures.Gestures.poses: (kind, bearing) or None per
+        pedestrian, None for a scene without them) raise the humanoids' arms, ``t`` phases a wave."""
+        if gestures is None:
+            for body, (x, y), yaw, w, m in zip(self.bodies, positions.tolist(), yaws.tolist(), walked.tolist(),
+                                               moving.tolist()):
+                body.set_pose(x, y, yaw, w, m)
+            return
+        for body, (x, y), yaw, w, m, g in zip(self.bodies, positions.tolist(), yaws.tolist(), walked.tolist(),
+                                              moving.tolist(), gestures):
+            body.set_pose(x, y, yaw, w, m, g, t)
 
     def render(self, T_world_camera: np.ndarray) -> tuple[np.ndarray, list[list[int] | None]]:
         """RGB image (H, W, 3) uint8, and the visible 2-D box [x0, y0, x1, y1] (x1, y1 exclusive) of

@@ -93,6 +93,7 @@ NUM = (int, float)
 # how a flow's people react to the robot; the parameters are autospatial_sim/crowd.py's PROFILES
 PROFILE_NAMES = ("regular", "impassive", "curious", "scared", "threatening", "distracted")
 CROWD_BACKENDS = ("fast", "pysocialforce")  # the compiled social force model, or the library itself
+GESTURE_KINDS = ("stop", "proceed")          # a flow's `gesture`, besides "none"
 SCENE_FIELDS = {
     "name": (str, REQUIRED, None),
     "description": (str, "", None),
@@ -147,6 +148,11 @@ FLOW_FIELDS = {
     # the one facing the robot's start (an F-formation the robot can join or leave)
     "formation": (str, "line", _one_of("line", "circle")),
     "profile": (str, "regular", _one_of(*PROFILE_NAMES)),
+    # a hand signal to the robot (autospatial_sim/gestures.py): "stop" (a raised palm; the person
+    # crosses) or "proceed" (the person waits and waves the robot on), shown while the robot is
+    # within gesture_range metres and the two face each other
+    "gesture": (str, "none", _one_of("none", *GESTURE_KINDS)),
+    "gesture_range": (NUM, 5.0, _at_most(30.0, "m")),
 }
 WALL_FIELDS = {"segment": (list, REQUIRED, _segment), "height": (NUM, 2.0, _at_most(100.0, "m")),
                "thickness": (NUM, 0.1, _at_most(10.0, "m"))}
@@ -286,6 +292,8 @@ class FlowSpec:
     dwell: tuple[float, float] = (0.0, 0.0)  # seconds standing at each goal before the next (new_goal)
     formation: str = "line"   # a standing group's members: side by side, or round a circle with a free place
     profile: str = "regular"                  # behaviour profile (crowd.PROFILES)
+    gesture: str = "none"         # "none", "stop" or "proceed" (autospatial_sim/gestures.py)
+    gesture_range: float = 5.0    # m: the gesture shows while the robot is this near
 
 
 @dataclass(frozen=True)
@@ -342,6 +350,11 @@ class SceneSpec:
     world: dict = field(default_factory=lambda: dict(WORLD_DEFAULTS))
     task: TaskSpec = TaskSpec()
     replay: ReplaySpec | None = None   # [replay]: the people come from a recording, not from flows
+
+    @property
+    def gestures(self) -> bool:
+        """Some flow gestures to the robot (else the env skips gestures altogether)."""
+        return any(f.gesture != "none" for f in self.flows)
 
     @property
     def obstacle_segments(self) -> np.ndarray:
@@ -407,13 +420,17 @@ def parse_scene(data: dict, source: str = "<scene>") -> SceneSpec:
     flows = []
     for i, flow in enumerate(peds["flow"]):
         f = _read_table(flow, FLOW_FIELDS, f"pedestrians.flow[{i}]", source)
+        if "gesture_range" in flow and f["gesture"] == "none":
+            raise SceneError(f"{source}: field 'pedestrians.flow[{i}].gesture_range' needs a gesture "
+                             f"('stop' or 'proceed')")
         if f["goal"] is None and not f["standing"]:
             raise SceneError(f"{source}: missing field 'pedestrians.flow[{i}].goal' (only standing flows may omit it)")
         flows.append(FlowSpec(
             count=f["count"], start=tuple(map(tuple, f["start"])),
             goal=tuple(map(tuple, f["goal"])) if f["goal"] else None,
             speed=tuple(f["speed"]), group=f["group"], standing=f["standing"], dwell=tuple(f["dwell"]),
-            formation=f["formation"], profile=f["profile"]))
+            formation=f["formation"], profile=f["profile"],
+            gesture=f["gesture"], gesture_range=float(f["gesture_range"])))
         if f["formation"] == "circle" and not (f["group"] and f["standing"] and f["count"] >= 2):
             raise SceneError(f"{source}: field 'pedestrians.flow[{i}].formation' \"circle\" needs a standing group "
                              "(group = true, standing = true, count >= 2)")

@@ -110,6 +110,7 @@ class Pedestrian:
     bbox: BBox | None = None
     visible_fraction: float | None = None
     group: int | None = None
+    gesture: str | None = None   # a hand signal to the robot: "stop" | "proceed" (vocab.GESTURES), None: none
 
 
 @dataclass
@@ -128,7 +129,8 @@ class Frame:
     action: str | None = None                         # scene action known for this frame (automatic round 2)
     goal: tuple[float, float] | None = None           # the robot's goal, world x, y (m); None: unknown
     # Why `action` was chosen (the planner's reason): {"kind": "pedestrian" | "wall" | "clear",
-    # "id": track id or None, "relation": a labeler.vocab.RELATIONS code or None}; None: unknown.
+    # "id": track id or None, "relation": a labeler.vocab.RELATIONS code or None, and "gesture":
+    # "stop" | "proceed" when that pedestrian signals to the robot}; None: unknown.
     reason: dict[str, Any] | None = None
 
 
@@ -162,6 +164,7 @@ def frames_from_info(infos: Sequence[Mapping[str, Any]]) -> list[Frame]:
                 bbox=tuple(float(v) for v in p["bbox"]) if p.get("bbox") is not None else None,
                 visible_fraction=float(p["visible_fraction"]) if p.get("visible_fraction") is not None else None,
                 group=None if p.get("group") is None else int(p["group"]),
+                gesture=p.get("gesture"),
             )
             for p in info["pedestrians"]
         ]
