@@ -179,8 +179,11 @@ class HumanoidBody:
         self.client = client
         self.scale = REFERENCE_SCALE * style["height"] / REFERENCE_HEIGHT
         with quiet_native_output():
+            # the links in the file's order: without the flag PyBullet loads the arms before the
+            # legs, and the walk clip (CLIP_JOINTS) and the clothes (LINK_PART), both in the file's
+            # order, would swing the arms with the hips' motion and dress them as trousers
             self.uid = client.loadURDF(HUMANOID_URDF, [0, 0, -10], Y_UP_TO_Z_UP, globalScaling=self.scale,
-                                       useFixedBase=True)
+                                       useFixedBase=True, flags=p.URDF_MAINTAIN_LINK_ORDER)
         self.height = style["height"]
         self._arm_slots = _arm_slots(client, self.uid)
         self.apply_style(style)

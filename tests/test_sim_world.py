@@ -326,3 +326,31 @@ def test_person_body_box_spans_its_height_and_faces_its_walk():
         imgs.append(world.render(T)[0][y0:y0 + (y1 - y0) // 8, x0:x1].astype(float))
     env.close()
     assert np.abs(imgs[0] - imgs[1]).mean() > 5.0
+
+
+def test_the_humanoid_links_are_posed_and_dressed_by_their_names():
+    """The walk clip (CLIP_JOINTS, DeepMimic's order: chest, neck, right hip, knee, ankle, right
+    shoulder, elbow, left leg, left arm) and the clothes (LINK_PART) index the humanoid's links;
+    loaded in another order, the arms would swing with the hips and wear the trousers."""
+    from pybullet_utils import bullet_client
+    import pybullet as p
+    import pybullet_data
+
+    from autospatial_sim.bodies import CLIP_JOINTS, LINK_PART, HumanoidBody, random_style
+
+    client = bullet_client.BulletClient(connection_mode=p.DIRECT)
+    try:
+        client.setAdditionalSearchPath(pybullet_data.getDataPath())
+        body = HumanoidBody(client, random_style(np.random.default_rng(0)))
+        names = {j: client.getJointInfo(body.uid, j)[1].decode() for j in range(client.getNumJoints(body.uid))}
+        clip_order = ["chest", "neck", "right_hip", "right_knee", "right_ankle", "right_shoulder", "right_elbow",
+                      "left_hip", "left_knee", "left_ankle", "left_shoulder", "left_elbow"]
+        assert [names[j] for j, _ in CLIP_JOINTS] == clip_order
+        dressed = {"hip": "trousers", "knee": "trousers", "ankle": "shoes", "shoulder": "shirt", "elbow": "skin",
+                   "wrist": "skin", "chest": "shirt", "neck": "skin"}
+        for link, part in LINK_PART.items():
+            joint = names.get(link, "root")
+            expected = next((v for k, v in dressed.items() if k in joint), "trousers")  # the root: the hips
+            assert part == expected, f"link {link} ({joint}) is dressed as {part}"
+    finally:
+        client.disconnect()
