@@ -78,6 +78,9 @@ def plot_suite_summary(groups: Sequence[Mapping[str, Any]], path: Path, title: s
     plt.close(fig)
 
 
+RATES = ("success", "collision", "space_compliance")   # fractions in [0, 1]
+
+
 def draw_bars(ax: Any, groups: Sequence[Mapping[str, Any]], metric: str, label: str) -> None:
     """One metric's grouped bars on ``ax`` (scenes along x, a bar per policy, 95% intervals)."""
     scenes, policies = _scenes_and_policies(groups)
@@ -86,13 +89,17 @@ def draw_bars(ax: Any, groups: Sequence[Mapping[str, Any]], metric: str, label: 
     x = np.arange(len(scenes))
     for i, policy in enumerate(policies):
         stats = [by.get((policy, s), {"mean": None, "ci95": None}) for s in scenes]
-        means = [np.nan if st["mean"] is None else st["mean"] for st in stats]
-        errs = [0.0 if st.get("ci95") is None else st["ci95"] for st in stats]
-        ax.bar(x + (i - (len(policies) - 1) / 2) * width, means, width, yerr=errs, capsize=3, label=policy)
+        means = np.array([np.nan if st["mean"] is None else st["mean"] for st in stats], float)
+        errs = np.array([0.0 if st.get("ci95") is None else st["ci95"] for st in stats], float)
+        low, high = means - errs, means + errs
+        if metric in RATES:   # a t-interval over few seeds passes 0 and 1; a rate cannot
+            low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+        yerr = np.vstack([means - low, high - means])
+        ax.bar(x + (i - (len(policies) - 1) / 2) * width, means, width, yerr=yerr, capsize=3, label=policy)
     ax.set_xticks(x, [s.rpartition("/")[2] for s in scenes], rotation=20 if len(scenes) < 8 else 50, ha="right")
     ax.set_ylabel(label if len(label) < 30 else metric)
     ax.set_title(label, fontsize=9)
-    if metric in ("success", "collision", "space_compliance"):
+    if metric in RATES:
         ax.set_ylim(0, 1.05)
     ax.legend(fontsize=7)
 
