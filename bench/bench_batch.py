@@ -15,6 +15,7 @@ Prints, all measured in this run:
 from __future__ import annotations
 
 import argparse
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -165,13 +166,14 @@ def main() -> None:
                     policy.decide(o, i)
                 return (time.perf_counter() - start) / len(sample)
             each(nearby), each(remote)   # warm-up
-            # Interleaved, the fastest of each: the machine's load drifts between runs, and the
-            # overhead is the difference of two ~80 ms times that each vary by +-10 ms here, so
-            # it takes more pairs than the batch rates (1.4 s a pair).
-            pairs = [(each(nearby), each(remote)) for _ in range(max(8, args.repeat))]
-            in_process, endpoint = min(a for a, _ in pairs), min(b for _, b in pairs)
-            print(f"per decision ({args.overhead_tokens} tokens per round), one at a time: in-process "
-                  f"{in_process * 1000:.1f} ms, endpoint {endpoint * 1000:.1f} ms -> overhead "
+            # Interleaved pairs: the overhead is the difference of two ~80 ms times that each vary
+            # by +-10 ms on this shared machine, so it is the median of the pairs' differences
+            # (robust to a slow moment in either half), over more pairs than the batch rates.
+            pairs = [(each(nearby), each(remote)) for _ in range(max(10, args.repeat))]
+            in_process = statistics.median(a for a, _ in pairs)
+            endpoint = in_process + statistics.median(b - a for a, b in pairs)
+            print(f"per decision ({args.overhead_tokens} tokens per round), one at a time, median of {len(pairs)} pairs: "
+                  f"in-process {in_process * 1000:.1f} ms, endpoint {endpoint * 1000:.1f} ms -> overhead "
                   f"{(endpoint - in_process) * 1000:.1f} ms (target <= 20 ms)")
             obs, infos = [o for o, _ in sample], [i for _, i in sample]
             remote8 = len(sample) / best(lambda: remote.decide_many(obs, infos), args.repeat)

@@ -59,6 +59,20 @@ def parse_spec(spec: str, what: str = "policy spec") -> tuple[str, str]:
     return model, url.rstrip("/")
 
 
+def is_loopback(base_url: str) -> bool:
+    """Whether the server is on this machine (127.0.0.0/8, ::1 or localhost)."""
+    import ipaddress
+    from urllib.parse import urlsplit
+
+    host = urlsplit(base_url).hostname or ""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def api_key() -> str:
     for name in API_KEY_VARIABLES:
         if os.environ.get(name):
@@ -66,14 +80,17 @@ def api_key() -> str:
     return NO_KEY
 
 
-def image_data_url(image: np.ndarray) -> str:
-    """A PNG data URL of an RGB uint8 image (lossless: the server decodes the exact pixels)."""
+PNG_LEVEL_REMOTE = 1  # zlib level 1: within 3% of the default level's size on camera frames, in half its time
+PNG_LEVEL_LOCAL = 0   # stored: bytes over the loopback cost nothing, compressing them ~3 ms a frame
+
+
+def image_data_url(image: np.ndarray, level: int = PNG_LEVEL_REMOTE) -> str:
+    """A PNG data URL of an RGB uint8 image (lossless: the server decodes the exact pixels);
+    ``level``: zlib's compression level, 0-9."""
     import cv2
 
-    # zlib level 1: the same size as the default level within 3% on camera frames, in half the
-    # time (a few ms a frame, the largest client-side cost of a decision on 127.0.0.1)
     ok, png = cv2.imencode(".png", np.ascontiguousarray(np.asarray(image, dtype=np.uint8)[..., ::-1]),
-                           [cv2.IMWRITE_PNG_COMPRESSION, 1])
+                           [cv2.IMWRITE_PNG_COMPRESSION, int(level)])
     if not ok:
         raise ValueError("could not encode the image as PNG")
     return "data:image/png;base64," + base64.b64encode(png.tobytes()).decode("ascii")
@@ -205,6 +222,7 @@ class EndpointPolicy(ConversationPolicy):
         # The data URL of each recent image, by identity (the image kept, so its id stays its own):
         # both rounds of a decision send the same image, encoded once.
         self._urls: dict[int, tuple[np.ndarray, str]] = {}
+        self._png_level = PNG_LEVEL_LOCAL if is_loopback(self.base_url) else PNG_LEVEL_REMOTE
 
     def __getstate__(self) -> dict[str, Any]:
         # Lanes share the client; a pickled copy (a worker process) builds its own.
@@ -244,7 +262,7 @@ class EndpointPolicy(ConversationPolicy):
         cached = self._urls.get(id(image))
         if cached is not None and cached[0] is image:
             return cached[1]
-        url = image_data_url(image)
+        url = image_data_url(image, self._png_level)
         if len(self._urls) >= 4 * self.config.concurrency:
             self._urls.pop(next(iter(self._urls)), None)
         self._urls[id(image)] = (image, url)

@@ -218,3 +218,26 @@ def test_the_serve_command_runs_as_its_own_process(tiny_dir, tmp_path):
     finally:
         process.terminate()
         process.wait(timeout=30)
+
+
+def test_images_go_uncompressed_to_a_loopback_server_and_compressed_elsewhere():
+    """Lossless either way; only a server on this machine gets the stored (faster) PNG."""
+    import base64
+
+    import cv2
+
+    from policy.endpoint import is_loopback
+
+    assert is_loopback("http://127.0.0.1:8000/v1") and is_loopback("http://localhost:1/v1")
+    assert is_loopback("http://[::1]:8000/v1") and not is_loopback("https://api.openai.com/v1")
+    assert not is_loopback("http://10.0.0.5:8000/v1")
+    rng = np.random.default_rng(0)
+    image = np.repeat(rng.integers(0, 255, (60, 80, 1), dtype=np.uint8), 3, axis=2)
+    image[:30] = 200          # half flat: compressible
+    sizes = {}
+    for level in (0, 1):
+        raw = base64.b64decode(image_data_url(image, level).split(",", 1)[1])
+        decoded = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+        assert np.array_equal(decoded, image)
+        sizes[level] = len(raw)
+    assert sizes[0] > sizes[1]
