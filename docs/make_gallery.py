@@ -1,6 +1,6 @@
 """Render `docs/images/gallery.png`: one camera frame of every shipped scene, seed 0.
 
-    python docs/make_gallery.py [--renderer tiny|egl|auto] [--width 320 --height 240] [--steps 8]
+    python docs/make_gallery.py [--renderer tiny|egl|auto] [--width 240 --height 180] [--cols 6] [--steps 8]
 
 Each tile is the env's own observation (the world as a policy sees it) after a few steps of the
 robot driving straight, labelled with the scene's name.
@@ -40,14 +40,15 @@ def frame(scene: str, renderer: str, camera: CameraConfig, steps: int) -> np.nda
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--renderer", default="tiny", choices=["tiny", "egl", "auto"])
-    parser.add_argument("--width", type=positive_int, default=320)
-    parser.add_argument("--height", type=positive_int, default=240)
+    parser.add_argument("--width", type=positive_int, default=240)
+    parser.add_argument("--height", type=positive_int, default=180)
+    parser.add_argument("--cols", type=positive_int, default=6, help="tiles per row (default 6)")
     parser.add_argument("--steps", type=positive_int, default=8, help="steps before the frame (default 8)")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
     camera = CameraConfig(width=args.width, height=args.height)
     tiles = [frame(s, args.renderer, camera, args.steps) for s in available_scenes()]
-    cols = 3
+    cols = args.cols
     while len(tiles) % cols:
         tiles.append(np.zeros_like(tiles[0]))
     grid = np.vstack([np.hstack(tiles[r:r + cols]) for r in range(0, len(tiles), cols)])
