@@ -46,7 +46,7 @@ class EpisodeTask:
 
     @property
     def name(self) -> str:
-        from eval.results import scene_slug  # as evaluate's ids: replay/biwi_eth names no folder
+        from autospatial_sim.scene import scene_slug  # as evaluate's ids: replay/biwi_eth names no folder
 
         return f"{self.prefix}{scene_slug(self.scene)}-s{self.dataset_seed}-e{self.index}"
 

@@ -256,10 +256,11 @@ class Crowd:
             self.goals[self._watching] = robot + away / dist * WATCH_DISTANCE
         if len(self._blocking):
             self.goals[self._blocking] = robot + self._robot_heading * BLOCK_AHEAD
-        if len(self._fleeing):
-            near = np.linalg.norm(self.positions[self._fleeing] - robot, axis=1) < FLEE_DISTANCE
-            factor = np.where(near, self._flee_factor[self._fleeing], 1.0)
-            self.sim.set_speeds(self._fleeing, self.preferred[self._fleeing] * factor)
+        fleeing = self._fleeing[~self._held[self._fleeing]]   # someone held for a gesture stays held
+        if len(fleeing):
+            near = np.linalg.norm(self.positions[fleeing] - robot, axis=1) < FLEE_DISTANCE
+            factor = np.where(near, self._flee_factor[fleeing], 1.0)
+            self.sim.set_speeds(fleeing, self.preferred[fleeing] * factor)
 
     @property
     def n(self) -> int:

@@ -20,7 +20,7 @@ from .replay import ReplayCrowd
 from .gestures import Gestures
 from .renderer import WorldRenderer
 from .robot import Robot
-from .scene import CROWD_BACKENDS, SceneSpec, load_scene, sample_scene
+from .scene import CROWD_BACKENDS, SceneSpec, load_scene, sample_scene, scene_slug
 from .task import TaskTracker
 
 
@@ -38,7 +38,8 @@ class SocialNavEnv(gym.Env):
       of those names (``crowd_backend``: ``"fast"`` or ``"pysocialforce"``, the reference).
     - ``crowd_without_robot``: also step the same seed's crowd as if there were no robot (people
       who ignore it), for the metrics of how much the robot changed their motion; its state is
-      ``info["pedestrians_without_robot"]``. Off by default; ``evaluate`` turns it on.
+      ``info["pedestrians_without_robot"]``, each person listed until their two walks part (a new
+      goal or a new person that differs between the crowds). Off by default; ``evaluate`` turns it on.
 
     **Action**: ``Box([-v_max_back, -omega_max], [v_max, omega_max])`` float32, (v m/s, omega
     rad/s), from the scene's robot limits; the robot tracks it within its accelerations.
@@ -131,8 +132,10 @@ class SocialNavEnv(gym.Env):
         self._looks_rng = np.random.default_rng(int(rng.integers(2**63)))
         if self._with_counterfactual:
             # the same people on a copy of the stream that moves them (only arrivals draw from it
-            # from here on), so without the robot they walk exactly as this crowd would
+            # from here on): each walks as they would without the robot until their walks part
+            # (`_parted`, see step)
             self.crowd_without_robot = people(instance, self.dt, copy.deepcopy(rng), react_to_robot=False)
+            self._parted = np.zeros(self.crowd.n, bool)
         if self.world:
             self.world.build(self.scene, self.crowd.n, self._looks_rng)
         self.t, self.steps = 0.0, 0
@@ -141,8 +144,7 @@ class SocialNavEnv(gym.Env):
             self._seed, self._episode = seed, 0
         else:
             self._episode += 1
-        # a scene in a folder (replay/biwi_eth) gives a file-name-safe id: ids name output files
-        self.episode_id = f"{self.scene.name.replace('/', '-')}-s{self._seed}-e{self._episode}"
+        self.episode_id = f"{scene_slug(self.scene.name)}-s{self._seed}-e{self._episode}"  # names output files
         events = {"collision": False, "collisions": [], "goal_reached": False, "timeout": False}
         self._needs_reset = False
         return self._observe(events, self._pedestrian_table()[0])
@@ -166,7 +168,8 @@ class SocialNavEnv(gym.Env):
         with np.errstate(divide="ignore", invalid="ignore"):  # the library divides by zero speeds
             arrivals = self.crowd.step(self.robot.xy, self.robot.velocity)
             if self.crowd_without_robot is not None:
-                self.crowd_without_robot.step(self.robot.xy, self.robot.velocity)  # felt by nobody
+                alone = self.crowd_without_robot.step(self.robot.xy, self.robot.velocity)  # felt by nobody
+                self._part_walks(arrivals, alone)
         if self.world:
             for arrival in arrivals:
                 if arrival.new_id is not None:
@@ -201,6 +204,18 @@ class SocialNavEnv(gym.Env):
             self.world.close()
             self.world = None
         self._closed = True
+
+    def _part_walks(self, arrivals: list, alone: list) -> None:
+        """Where someone arrives (a new goal, or a new person) in either crowd, the two draw from
+        their streams in the order people arrive: once the robot has delayed one arrival, the next
+        draws go to other people. A place whose person or goal then differs between the two crowds
+        holds two different walks from then on, and is no longer compared."""
+        crowd, ghost = self.crowd, self.crowd_without_robot
+        for index in {a.index for a in arrivals} | {a.index for a in alone}:
+            same = crowd.ids[index] == ghost.ids[index]
+            if same and getattr(crowd, "goals", None) is not None:
+                same = bool(np.array_equal(crowd.goals[index], ghost.goals[index]))
+            self._parted[index] |= not same
 
     def _check_open(self, call: str) -> None:
         # a closed env has no renderer; going on would silently give black images and no boxes
@@ -262,7 +277,8 @@ class SocialNavEnv(gym.Env):
         }
         if self.crowd_without_robot is not None:
             ghost = self.crowd_without_robot
-            here = ghost.present.tolist() if ghost.present is not None else [True] * ghost.n
+            here = (ghost.present if ghost.present is not None else np.ones(ghost.n, bool)) & ~self._parted
+            here = here.tolist()
             info["pedestrians_without_robot"] = [
                 {"id": i, "world_position": p, "world_velocity": v}
                 for i, p, v, there in zip(ghost.ids.tolist(), ghost.positions.tolist(), ghost.velocities.tolist(), here)

@@ -111,7 +111,7 @@ class ReplayCrowd:
         changed = np.flatnonzero(occupant != self.ids)
         self._reactive[changed] = False  # a new person, or an empty slot: back to the recording
         if self.sim is not None and self._reactive.any():
-            self._step_social_force(k, changed)
+            self._step_social_force(k)
         recorded = ~self._reactive
         self.positions[recorded] = self._pos[k, recorded]
         self.velocities[recorded] = self._vel[k, recorded]
@@ -144,7 +144,7 @@ class ReplayCrowd:
         backend = PySocialForce if self.spec.crowd_backend == "pysocialforce" else SocialForceBackend
         return backend(state, [], self.spec.obstacle_segments, self.dt, np.full(n, MIN_REACTIVE_SPEED), robot)
 
-    def _step_social_force(self, k: int, changed: np.ndarray) -> None:
+    def _step_social_force(self, k: int) -> None:
         """One step of the model from the current state: reactive slots walk to their track's end
         at their own mean speed; everyone else is where the recording had them (their goal only a
         point ahead, so the model divides by no zero distance; their step is overwritten)."""

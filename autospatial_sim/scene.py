@@ -5,6 +5,7 @@ The format is documented in `scenes/README.md`. Every error names the file and t
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -21,6 +22,17 @@ from .materials import GROUND_MATERIALS, WALL_MATERIALS
 from .recording import load_recording
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
+
+
+def slug(text: str) -> str:
+    """``text`` as one file-name-safe word (ids name output files)."""
+    return re.sub(r"[^A-Za-z0-9_.]+", "-", text).strip("-")
+
+
+def scene_slug(scene: str) -> str:
+    """A scene's part of an episode id: a shipped name (a folder's "/" a "-": replay/biwi_eth ->
+    replay-biwi_eth), or a scene file's stem."""
+    return slug(Path(scene).stem if scene.endswith(".toml") else scene)
 
 
 class SceneError(ValueError):
@@ -465,6 +477,9 @@ def _task_spec(data: Any, flows: list[FlowSpec], source: str) -> TaskSpec:
     if task["via"] and kind not in ("goal", "lead"):
         raise SceneError(f"{source}: field 'task.via' is for the goal and lead tasks (this one is {kind!r})")
     if kind != "goal":
+        if not flows:
+            raise SceneError(f"{source}: field 'task.kind' {kind!r} needs a flow's person; a replay scene's people "
+                             "are recorded, so it takes only the goal task (with via points)")
         if person >= len(flows):
             raise SceneError(f"{source}: field 'task.person' is flow {person}, but the scene has {len(flows)} flow(s)")
         flow = flows[person]

@@ -35,6 +35,10 @@ Conventions (all distances are surface distances, all rates are per second):
   every person present in both, `ped_path_deviation_mean` is the mean distance (m) between where
   the person is and where they would have been, and `ped_speed_change_mean` the mean absolute
   difference of their speeds (m/s). 0 for a robot nobody reacted to; None without that crowd.
+  A person is compared until their walks in the two crowds part: the crowds draw new goals and
+  new people from one stream each, in the order people arrive, so once the robot has delayed an
+  arrival the next draws go to other people, and from that arrival on (a goal or person that
+  differs) the env no longer lists them in `without_robot`.
 - `time_not_moving_s`: time with the robot's speed (from its positions) below 0.05 m/s.
   `stalled`: the goal not reached and, over the last STALL_WINDOW_S of the episode, the distance
   to the goal shrunk by less than STALL_PROGRESS_M (failure to progress, not a collision).
@@ -218,12 +222,14 @@ def _stalled(full: TrajectoryArrays, goal: np.ndarray, goal_reached: bool) -> bo
     return bool(full.t[-1] - full.t[0] >= STALL_WINDOW_S and to_goal[first] - to_goal[-1] < STALL_PROGRESS_M)
 
 
-FACING_MIN_SPEED = 0.1   # m/s: slower, a person keeps their last heading (as autospatial_sim.crowd does)
 
 
 def person_headings(velocities: np.ndarray) -> np.ndarray:
     """(N, 2) unit headings from one person's (N, 2) velocities: below FACING_MIN_SPEED the last
-    heading is kept; before the first step fast enough, the first such heading; NaN if never."""
+    heading is kept; before the first step fast enough, the first such heading; NaN if never
+    (the rule by which the crowd turns its people, autospatial_sim.crowd)."""
+    from autospatial_sim.crowd import FACING_MIN_SPEED
+
     speed = np.linalg.norm(velocities, axis=1)
     moving = np.flatnonzero(speed > FACING_MIN_SPEED)
     out = np.full(velocities.shape, np.nan)

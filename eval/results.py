@@ -13,11 +13,12 @@ so an interrupted and resumed run writes the same file as an uninterrupted one.
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from autospatial_sim.scene import scene_slug, slug as _slug
 
 from eval.aggregate import aggregate
 from eval.metrics import episode_metrics
@@ -49,13 +50,6 @@ class EvaluationError(ValueError):
     """An evaluation that cannot be planned or a folder that cannot be read."""
 
 
-def scene_slug(scene: str) -> str:
-    """The scene's part of an episode id: a shipped name, or a scene file's stem."""
-    return _slug(Path(scene).stem if scene.endswith(".toml") else scene)
-
-
-def _slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.]+", "-", text).strip("-")
 
 
 def policy_name(spec: str) -> str:

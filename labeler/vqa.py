@@ -104,8 +104,9 @@ def _direction_phrase(code: str) -> str:
 
 def _motion_phrase(label: PedestrianLabel) -> str:
     """The direction, and the pedestrian's gesture after it when it makes one ("moving towards
-    east; it raises a hand to stop the robot"): the gesture belongs to the one perception
-    sentence of its pedestrian, which the parser reads by its box colour."""
+    east; it raises a hand to stop the robot"): the gesture belongs to its pedestrian's one
+    perception sentence (found by box colour); the keyword score reads zone, distance and
+    direction from that sentence as without it, and does not score the gesture."""
     gesture = f"; it {vocab.phrase('gesture', label.gesture)}" if label.gesture is not None else ""
     return _direction_phrase(label.direction) + gesture
 

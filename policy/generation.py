@@ -90,11 +90,14 @@ def generate_batch(loaded: LoadedModel, conversations: Sequence[Sequence[Mapping
     processor, model = loaded.processor, loaded.model
     tokenizer = processor.tokenizer
     pad_id = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else tokenizer.eos_token_id
-    # A static cache is allocated once per call and written in place; the default dynamic cache
-    # concatenates every layer's keys and values at every token, a copy that grows with batch x
-    # length (14% of a batch-8 decision of the tiny model, bench/bench_batch.py). Same tokens.
-    options: dict[str, Any] = {"max_new_tokens": max_new_tokens, "do_sample": do_sample, "pad_token_id": pad_id,
-                               "cache_implementation": "static"}
+    options: dict[str, Any] = {"max_new_tokens": max_new_tokens, "do_sample": do_sample, "pad_token_id": pad_id}
+    if loaded.device == "cpu":
+        # A static cache is allocated once per call and written in place; the default dynamic cache
+        # concatenates every layer's keys and values at every token, a copy that grows with batch
+        # x length (14% of a batch-8 decision of the tiny model, bench/bench_batch.py). Same tokens.
+        # CPU only: on CUDA transformers compiles the decoding step for a static cache, and every
+        # new prompt length would compile it again.
+        options["cache_implementation"] = "static"
     if do_sample:
         options["temperature"] = temperature
     # The processor's image work too runs on one thread for a small model: its small tensor ops

@@ -323,3 +323,27 @@ def test_the_crowd_without_the_robot_in_a_real_episode():
     assert ignoring["ped_path_deviation_mean"] == 0.0 and ignoring["ped_speed_change_mean"] == 0.0
     reacting = run(True)
     assert reacting["ped_path_deviation_mean"] > 0.05 and reacting["ped_speed_change_mean"] > 0.01
+
+
+def test_the_crowd_without_the_robot_lists_a_person_only_while_both_walks_are_one():
+    """Arrivals draw from the stream in arrival order, so a robot that delays one person hands the
+    next draws to others: from such an arrival on, that place is not compared (env._part_walks)."""
+    import autospatial_sim
+
+    env = autospatial_sim.make_env("dense_crowd", camera=False, crowd_without_robot=True, time_limit=60.0)
+    try:
+        obs, info = env.reset(seed=0)
+        parted_any = False
+        for _ in range(250):
+            obs, _, terminated, truncated, info = env.step(np.array([0.3, 0.0], np.float32))
+            crowd, ghost = env.crowd, env.crowd_without_robot
+            listed = {p["id"] for p in info["pedestrians_without_robot"]}
+            for index, pid in enumerate(crowd.ids.tolist()):
+                if pid in listed:   # one person on one walk in both crowds
+                    assert ghost.ids[index] == pid and np.array_equal(crowd.goals[index], ghost.goals[index])
+            parted_any |= bool(env._parted.any())
+            if terminated or truncated:
+                break
+        assert parted_any and listed     # the robot did part some walks, and others are still compared
+    finally:
+        env.close()
