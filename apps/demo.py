@@ -28,7 +28,7 @@ from autospatial_common.files import write_json
 
 @dataclass(frozen=True)
 class DemoPlan:
-    """Sizes of every stage (the full demo is sized for about 10 minutes on 2 cores)."""
+    """Sizes of every stage (the full demo: about 18 minutes on 2 cores, 9 of them training; README)."""
 
     data_scenes: tuple[str, ...]
     data_episodes: int
@@ -48,7 +48,7 @@ class DemoPlan:
     seed: int = 0
 
 
-# sized for about 13 minutes on 2 cores; `train` runs with its defaults
+# the full demo (about 18 minutes on 2 cores, README); `train` runs with its defaults
 FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walking_group", "frontal_approach",
                              "dense_crowd"),
                 data_episodes=8, label_every=2, test_fraction=0.1, epochs=None, bench_records=40,
