@@ -20,13 +20,17 @@ reference lines). OUT/curve.md and OUT/curve.png are the learning curve: success
 and minimum distance per iteration; OUT/curve.json the same for machines.
 
 Every stage keeps what a previous run of the same plan finished, so a killed run continues
-where it stopped when started again with the same arguments.
+where it stopped when started again with the same arguments; started again with a larger
+``--iterations``, it keeps every iteration done and runs the new ones (and the control arm again,
+for the new compute).
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
+import math
+import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -141,12 +145,21 @@ def visit_episode(task: VisitTask) -> tuple[list, dict[str, Any]]:
     return records, {**entry, "beta": task.beta}
 
 
+# Settings a run may change when it is started again in the same folder: where the episodes run
+# never changes the results (another backend), and iteration i never depends on how many follow
+# it (more iterations extend a run; the control arm is redone for the new compute).
+RESUMABLE_CHANGES = ("backend", "address", "iterations")
+
+
 def _check_plan(out: Path, plan: DaggerPlan) -> None:
     path = out / "dagger-plan.json"
-    # where the episodes run never changes the results: a run may resume on another backend
     wanted = json.loads(json.dumps({k: v for k, v in asdict(plan).items() if k not in ("backend", "address")}))
-    if path.exists() and read_json(path, ValueError, "DAgger plan") != wanted:
-        raise ValueError(f"{out} holds a DAgger run with other settings ({path}); use another --out or delete it")
+    if path.exists():
+        held = read_json(path, ValueError, "DAgger plan")
+        fixed = [k for k in wanted if k not in RESUMABLE_CHANGES and held.get(k) != wanted[k]]
+        if fixed or set(held) - set(wanted):
+            raise ValueError(f"{out} holds a DAgger run with other settings ({path}: "
+                             f"{', '.join(fixed) or 'fields'} differ); use another --out or delete it")
     write_json(path, wanted)
 
 
@@ -374,6 +387,11 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
     control_model = out / "control" / "model"
 
     def control_arm() -> dict[str, Any]:
+        if control_model.exists() and not math.isclose(
+                float((read_marker(control_model).get("options") or {}).get("epochs") or -1.0), epochs):
+            # trained for another number of iterations' compute: the comparison must spend this one's
+            print(f"      the control arm was trained for another compute; training it again for {epochs:.2f} epochs")
+            shutil.rmtree(out / "control")
         retrain(start, Path(plan.data), control_model, epochs)
         return evaluate_model(plan, control_model, out / "control" / "eval")
 

@@ -60,3 +60,20 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     assert "reusing" in again.split("iteration 1: the model drives")[1].split("\n")[1]
     with pytest.raises(EvaluationError, match="other settings"):
         run_demo(out, quick=False, workers=1)
+
+    # More iterations extend the run in the same folder: iteration 1 is kept, iteration 2 added,
+    # and the control arm trained again for the new compute.
+    from apps.dagger import DaggerPlan, run_dagger
+
+    dagger = out / "dagger"
+    held = json.loads((dagger / "dagger-plan.json").read_text())
+    iter1 = (dagger / "iter1" / "model" / "model.safetensors").stat().st_mtime_ns
+    control_steps = curve["rows"][2]["steps"] - curve["rows"][0]["steps"]
+    extended = run_dagger(DaggerPlan(**{**held, "iterations": 2}))
+    assert [r["run"] for r in extended["rows"]] == ["iter0", "iter1", "iter2", "control"]
+    assert (dagger / "iter1" / "model" / "model.safetensors").stat().st_mtime_ns == iter1
+    assert "the control arm was trained for another compute" in capsys.readouterr().out
+    retrained = extended["rows"][3]["steps"] - extended["rows"][0]["steps"]
+    assert retrained > control_steps and json.loads((dagger / "dagger-plan.json").read_text())["iterations"] == 2
+    with pytest.raises(ValueError, match="beta differ"):
+        run_dagger(DaggerPlan(**{**held, "beta": 0.25}))
