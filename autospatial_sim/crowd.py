@@ -313,12 +313,11 @@ class Crowd:
         held = self._held
         if not (held.any() or still.any()):
             return
-        for i in np.flatnonzero(still | held).tolist():
-            if still[i]:
-                cap = max(self.speeds[i] - HOLD_DECELERATION * self.dt, 0.0)
-                self.sim.set_speeds(np.array([i]), np.array([cap]))   # this step, and after it
-            else:   # released: walking again
-                self.sim.set_speeds(np.array([i]), self.preferred[[i]])
+        waiting, released = np.flatnonzero(still), np.flatnonzero(held & ~still)
+        if len(waiting):   # this step's cap, and after it
+            self.sim.set_speeds(waiting, np.maximum(self.speeds[waiting] - HOLD_DECELERATION * self.dt, 0.0))
+        if len(released):  # walking again
+            self.sim.set_speeds(released, self.preferred[released])
         held[:] = still
 
     def _handle_arrivals(self) -> list[Arrival]:

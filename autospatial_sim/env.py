@@ -182,11 +182,8 @@ class SocialNavEnv(gym.Env):
         collisions = self._collisions(touching)
         after = math.hypot(gx - self.robot.x, gy - self.robot.y)
         goal_reached = after <= self.scene.robot.goal_tolerance
-        if self.task and self.task.via:
-            goal_reached = False      # a via point is passed, not reached
         if self.task:
-            if self.task.task.kind in ("follow", "accompany"):
-                goal_reached = self.task.person_arrived(self.crowd, arrivals)  # their goal, not the robot's
+            goal_reached = self.task.goal_reached(goal_reached, self.crowd, arrivals)
             self.goal = self.task.goal(self.crowd, self.robot.xy)
         terminated = bool(collisions) or goal_reached
         truncated = not terminated and self.t >= self.scene.time_limit - 1e-9

@@ -82,11 +82,17 @@ class TaskTracker:
         sign = 1.0 if self.task.side == "left" else -1.0
         return tuple((p + sign * self.task.distance * left).tolist())
 
-    def person_arrived(self, crowd: Crowd, arrivals) -> bool:
-        """Follow / accompany: the target has reached their goal (this step's arrivals include a
-        goal that was already replaced by the next one)."""
-        if self.task.kind not in ("follow", "accompany"):
-            return False
+    def goal_reached(self, robot_at_goal: bool, crowd: Crowd, arrivals) -> bool:
+        """Whether the episode's goal is reached this step: follow and accompany when the target
+        person reaches theirs; with via points left, never (a via point is passed, not reached);
+        else when the robot is at its goal."""
+        if self.task.kind in ("follow", "accompany"):
+            return self._person_arrived(crowd, arrivals)
+        return robot_at_goal and not self.via
+
+    def _person_arrived(self, crowd: Crowd, arrivals) -> bool:
+        """The target has reached their goal (this step's arrivals include a goal that was
+        already replaced by the next one)."""
         i = self.index
         return (any(a.index == i for a in arrivals)
                 or float(np.hypot(*(crowd.goals[i] - crowd.positions[i]))) < ARRIVAL_DISTANCE)
