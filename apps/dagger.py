@@ -10,7 +10,8 @@ Every iteration i = 1..N:
 3. **Aggregate.** OUT/iterI/data/ = the starting dataset + everything visited so far, each
    visited record tagged ``"dagger_iteration": i`` and ``"split": "train"``.
 4. **Retrain**, continuing from the current model with its own training options, for EPOCHS
-   passes over the aggregated data (OUT/iterI/model/).
+   passes over the aggregated data, at LR_SCALE times the starting model's peak learning rate
+   (OUT/iterI/model/).
 5. **Evaluate** it in closed loop on held-out seeds (OUT/iterI/eval/).
 
 Beside the iterations, the same number of optimizer steps is spent on more epochs of the starting
@@ -58,21 +59,30 @@ class DaggerPlan:
     beta: float = 0.5           # expert share of the decisions in iteration 1, halved each iteration
     every: int = 2              # label every K-th visited step
     epochs: float = 1.0         # retraining passes over the aggregated data, per iteration
+    # The retraining's peak learning rate, as a share of the starting model's: a continuation of a
+    # trained model, not a restart (at the full rate one epoch ends with the loss above where the
+    # model started, and closed-loop success fell iteration after iteration in the demo).
+    lr_scale: float = 0.25
     eval_episodes: int = 3      # held-out seeds per scene
     eval_seed: int = 1000       # the first held-out seed
     seed: int = 0
     workers: int = 1
     time_limit: float | None = None
+    # evaluation episodes of the model run this many at a time in lockstep, their decisions one
+    # batched generate (eval/runner.py); never changes results (greedy decoding), only the time
+    batch: int = 5
     backend: str = "local"      # where episodes run (autospatial_common/pool.py); never changes results
     address: str | None = None
 
     def __post_init__(self) -> None:
-        if self.iterations < 1 or self.episodes < 1 or self.every < 1 or self.eval_episodes < 1 or self.workers < 1:
-            raise ValueError("iterations, episodes, every, eval_episodes and workers must be >= 1")
+        if min(self.iterations, self.episodes, self.every, self.eval_episodes, self.workers, self.batch) < 1:
+            raise ValueError("iterations, episodes, every, eval_episodes, workers and batch must be >= 1")
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"beta must be in [0, 1], got {self.beta}")
         if not self.epochs > 0:
             raise ValueError(f"epochs must be > 0, got {self.epochs}")
+        if not 0 < self.lr_scale <= 1:
+            raise ValueError(f"lr_scale must be in (0, 1], got {self.lr_scale}")
         if not self.scenes:
             raise ValueError("give at least one scene")
         try:
@@ -83,43 +93,6 @@ class DaggerPlan:
 
     def beta_at(self, iteration: int) -> float:
         return self.beta * 0.5 ** (iteration - 1)
-
-
-@dataclass
-class Mixed:
-    """What the mixed driver returns each step: the driver's command, the expert's label."""
-
-    command: np.ndarray
-    action: Any             # the expert's action for this state: the label
-    reason: Any             # the expert's reason: the round-2 explanation
-    decision_time_s: float
-    expert_drove: bool
-
-
-class ExpertMix:
-    """Drives with the learner, handing each of its decisions to the expert with probability
-    ``beta`` (drawn from the episode's seed); every step reports the expert's action and reason."""
-
-    name = "dagger-mix"
-
-    def __init__(self, learner: Any, expert: Any, beta: float) -> None:
-        self.learner, self.expert, self.beta = learner, expert, float(beta)
-        self._rng = np.random.default_rng(0)
-        self._expert_drives = False
-
-    def reset(self, seed: int | None = None) -> None:
-        self.learner.reset(seed=seed)
-        self.expert.reset(seed=seed)
-        self._rng = np.random.default_rng([0 if seed is None else int(seed), 0xDA66E4])
-        self._expert_drives = False
-
-    def act(self, observation: Any, info: Any) -> Mixed:
-        expert = self.expert.act(observation, info)
-        learner = self.learner.act(observation, info)  # every step: it holds its decision in between
-        if learner.decided:
-            self._expert_drives = bool(self._rng.random() < self.beta)
-        driver = expert if self._expert_drives else learner
-        return Mixed(driver.command, expert.action, expert.reason, learner.decision_time_s, self._expert_drives)
 
 
 @dataclass(frozen=True)
@@ -135,6 +108,7 @@ def visit_episode(task: VisitTask) -> tuple[list, dict[str, Any]]:
     """One visited episode, labelled with the expert (a worker-pool task)."""
     from apps.generate import label_episode
     from policy import make_policy
+    from policy.mixing import ExpertMix
 
     model = task.episode.policy
     if model not in _LEARNERS:
@@ -145,15 +119,15 @@ def visit_episode(task: VisitTask) -> tuple[list, dict[str, Any]]:
     return records, {**entry, "beta": task.beta}
 
 
-# Settings a run may change when it is started again in the same folder: where the episodes run
-# never changes the results (another backend), and iteration i never depends on how many follow
+# Settings a run may change when it is started again in the same folder: where and how many at a
+# time the episodes run never changes the results (backend, batch), and iteration i never depends on how many follow
 # it (more iterations extend a run; the control arm is redone for the new compute).
-RESUMABLE_CHANGES = ("backend", "address", "iterations")
+RESUMABLE_CHANGES = ("backend", "address", "batch", "iterations")
 
 
 def _check_plan(out: Path, plan: DaggerPlan) -> None:
     path = out / "dagger-plan.json"
-    wanted = json.loads(json.dumps({k: v for k, v in asdict(plan).items() if k not in ("backend", "address")}))
+    wanted = json.loads(json.dumps({k: v for k, v in asdict(plan).items() if k not in ("backend", "address", "batch")}))
     if path.exists():
         held = read_json(path, ValueError, "DAgger plan")
         fixed = [k for k in wanted if k not in RESUMABLE_CHANGES and held.get(k) != wanted[k]]
@@ -230,8 +204,9 @@ def aggregate(plan: DaggerPlan, iteration: int, out: Path) -> Path:
     return data
 
 
-def retrain(start: Path, data: Path, out: Path, epochs: float) -> dict[str, Any]:
-    """Stage 4: continue training ``start`` on ``data`` with the options it was trained with."""
+def retrain(start: Path, data: Path, out: Path, epochs: float, lr: float) -> dict[str, Any]:
+    """Stage 4: continue training ``start`` on ``data`` with the options it was trained with, at
+    peak learning rate ``lr``."""
     from policy.tiny import read_marker
     from policy.train import TrainOptions, train
 
@@ -240,10 +215,10 @@ def retrain(start: Path, data: Path, out: Path, epochs: float) -> dict[str, Any]
         print(f"      reusing {out}")
         return marker
     previous = read_marker(start).get("options") or {}
-    keep = ("lr", "batch_size", "grad_accum", "lora", "system_prompt", "downsample_empty", "repeat_avoiding",
+    keep = ("batch_size", "grad_accum", "lora", "system_prompt", "downsample_empty", "repeat_avoiding",
             "max_length", "seed",
             "vision_lr_scale", "weight_decay", "warmup_ratio", "max_grad_norm")
-    options = TrainOptions(data=str(data), model=str(start), out=str(out), epochs=epochs,
+    options = TrainOptions(data=str(data), model=str(start), out=str(out), epochs=epochs, lr=lr,
                            **{k: previous[k] for k in keep if k in previous})
     # a run killed after a checkpoint continues from it
     resume = (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir())
@@ -259,8 +234,8 @@ def evaluate_model(plan: DaggerPlan, model: Path, folder: Path) -> dict[str, Any
     from eval.runner import evaluate
 
     metrics = evaluate([f"vlm:{model}", *BASELINES], list(plan.scenes), plan.eval_episodes, plan.eval_seed,
-                       folder, workers=plan.workers, time_limit=plan.time_limit, backend=plan.backend,
-                       address=plan.address)
+                       folder, workers=plan.workers, time_limit=plan.time_limit, batch=plan.batch,
+                       backend=plan.backend, address=plan.address)
     write_report(folder)
     return metrics
 
@@ -371,13 +346,15 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
     rows = [{"run": "iter0", "steps": _steps(start), "records": read_marker(start)["counts"]["used"],
              **_pooled(first, _vlm_name(first))}]
     model = start
+    # every retraining (and the control arm) peaks at the same rate: a share of the starting model's
+    lr = plan.lr_scale * float(read_marker(start)["options"]["lr"])
     for i in range(1, plan.iterations + 1):
         folder = out / f"iter{i}"
         stages.run(f"iteration {i}: the model drives, the oracle labels (beta {plan.beta_at(i):.2f})",
                    lambda: visit(plan, i, model, folder / "visited"))
         data = aggregate(plan, i, out)
         marker = stages.run(f"iteration {i}: retraining on {data}", lambda: retrain(model, data, folder / "model",
-                                                                                   plan.epochs))
+                                                                                   plan.epochs, lr))
         model = folder / "model"
         metrics = stages.run(f"iteration {i}: closed-loop evaluation", lambda: evaluate_model(plan, model,
                                                                                               folder / "eval"))
@@ -392,7 +369,7 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
             # trained for another number of iterations' compute: the comparison must spend this one's
             print(f"      the control arm was trained for another compute; training it again for {epochs:.2f} epochs")
             shutil.rmtree(out / "control")
-        retrain(start, Path(plan.data), control_model, epochs)
+        retrain(start, Path(plan.data), control_model, epochs, lr)
         return evaluate_model(plan, control_model, out / "control" / "eval")
 
     control = stages.run(f"control: {epochs:.2f} more epochs of the starting dataset, same evaluation", control_arm)
@@ -421,12 +398,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--every", type=positive_int, default=DaggerPlan.every, help="label every K-th visited step")
     p.add_argument("--epochs", type=positive_float, default=DaggerPlan.epochs,
                    help="retraining passes over the aggregated data per iteration")
+    p.add_argument("--lr-scale", type=positive_float, default=DaggerPlan.lr_scale,
+                   help=f"retraining's peak learning rate as a share of the starting model's (default "
+                        f"{DaggerPlan.lr_scale}: a continuation, not a restart)")
     p.add_argument("--eval-episodes", type=positive_int, default=DaggerPlan.eval_episodes,
                    help="held-out seeds per scene")
     p.add_argument("--eval-seed", type=non_negative_int, default=DaggerPlan.eval_seed,
                    help="first held-out seed (episode k uses it + k)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the visited episodes and the mixing")
     p.add_argument("--workers", type=positive_int, default=1, help="worker processes (results do not depend on it)")
+    p.add_argument("--batch", type=positive_int, default=DaggerPlan.batch,
+                   help=f"evaluation episodes of the model run in lockstep per worker, their decisions batched "
+                        f"(default {DaggerPlan.batch}; results do not depend on it)")
     add_backend_arguments(p)
     p.add_argument("--time-limit", type=positive_float, default=None, help="seconds per episode (default: the scene's)")
 
@@ -434,8 +417,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     plan = DaggerPlan(model=args.model, data=args.data, out=args.out, scenes=tuple(args.scenes),
                       iterations=args.iterations, episodes=args.episodes, beta=args.beta, every=args.every,
-                      epochs=args.epochs, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
-                      seed=args.seed, workers=args.workers, time_limit=args.time_limit,
+                      epochs=args.epochs, lr_scale=args.lr_scale, eval_episodes=args.eval_episodes,
+                      eval_seed=args.eval_seed,
+                      seed=args.seed, workers=args.workers, time_limit=args.time_limit, batch=args.batch,
                       backend=args.backend, address=args.address)
     run_dagger(plan)   # bad input ends in apps.cli with its message (exit 2)
     return 0

@@ -1,7 +1,8 @@
-"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (about 13
+"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (about 13.5
 minutes on 2 cores; --quick is the CI size).
 
-    OUT/data/            a small simulated spatial VQA dataset, split train/test by episode
+    OUT/data/            a small simulated spatial VQA dataset (the oracle driving with DART noise),
+                         split train/test by episode
     OUT/model/           the tiny VLM trained on it with `train`'s defaults (reused when already trained)
     OUT/spatial/         its answers to the test records and their keyword scores
     OUT/dagger/          closed-loop data aggregation (`autospatial-sim dagger`): the model drives,
@@ -28,7 +29,8 @@ from autospatial_common.files import write_json
 
 @dataclass(frozen=True)
 class DemoPlan:
-    """Sizes of every stage (the full demo: about 18 minutes on 2 cores, 9 of them training; README)."""
+    """Sizes of every stage (the full demo: about 13.5 minutes on 2 cores, 4.5 of them the first
+    training and 3 the control arm; README)."""
 
     data_scenes: tuple[str, ...]
     data_episodes: int
@@ -40,6 +42,7 @@ class DemoPlan:
     eval_episodes: int                # held-out seeds per scene
     time_limit: float | None          # seconds per episode (None: each scene's own)
     image_size: tuple[int, int] = (160, 120)  # training images: the tiny model reads them at 96 px
+    data_noise: float = 0.0           # DART: share of the oracle's decision periods driven off course (generate --noise)
     downsample_empty: int | None = None       # None: train's default (4 for the tiny model)
     dagger_iterations: int = 1
     dagger_episodes: int = 3          # visited episodes per scene and iteration
@@ -48,11 +51,12 @@ class DemoPlan:
     seed: int = 0
 
 
-# the full demo (about 18 minutes on 2 cores, README); `train` runs with its defaults
+# the full demo (about 13.5 minutes on 2 cores, README); `train` runs with its defaults
 FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walking_group", "frontal_approach",
                              "dense_crowd"),
                 data_episodes=8, label_every=2, test_fraction=0.1, epochs=None, bench_records=40,
-                eval_scenes=("crossing", "overtaking", "frontal_approach"), eval_episodes=3, time_limit=None)
+                eval_scenes=("crossing", "overtaking", "frontal_approach"), eval_episodes=3, time_limit=None,
+                data_noise=0.3, dagger_iterations=2)
 QUICK = DemoPlan(data_scenes=("crossing", "frontal_approach"), data_episodes=1, label_every=10, test_fraction=0.5,
                  epochs=1.0, bench_records=4, eval_scenes=("frontal_approach",), eval_episodes=1, time_limit=4.0,
                  downsample_empty=1, dagger_episodes=1, dagger_epochs=0.5)
@@ -100,7 +104,7 @@ def make_dataset(out: Path, plan: DemoPlan, workers: int) -> Path:
     raw = out / "data-unsplit"
     shutil.rmtree(raw, ignore_errors=True)
     generate_dataset(list(plan.data_scenes), plan.data_episodes, plan.seed, raw, workers=workers,
-                     every=plan.label_every, image_size=plan.image_size)
+                     every=plan.label_every, image_size=plan.image_size, noise=plan.data_noise)
     split_folder(raw, data, test_fraction=plan.test_fraction, seed=plan.seed)
     shutil.rmtree(raw)
     return data

@@ -43,6 +43,7 @@ class EpisodeTask:
     policy: str
     max_steps: int | None
     prefix: str = ""      # names the episodes of another source of states, e.g. "dagger1-"
+    noise: float = 0.0    # DART: share of the policy's decision periods driven off its course (policy.mixing)
 
     @property
     def name(self) -> str:
@@ -79,8 +80,10 @@ class LabelFrames(RolloutHook):
 def run_episode(task: EpisodeTask) -> tuple[list, dict[str, Any]]:
     """One episode driven by ``task.policy`` (see :func:`label_episode`)."""
     from policy import make_policy
+    from policy.mixing import NoisyExpert
 
-    return label_episode(task, make_policy(task.policy))
+    policy = make_policy(task.policy)
+    return label_episode(task, NoisyExpert(policy, task.noise) if task.noise else policy)
 
 
 def label_episode(task: EpisodeTask, policy: Any) -> tuple[list, dict[str, Any]]:
@@ -114,10 +117,12 @@ def generate_dataset(scenes: list[str] | str, episodes: int, seed: int, out: str
                      backend: str = "local", policy: str = "oracle", min_visible: float | None = None,
                      config: Any = None, max_steps: int | None = None, progress: bool = True,
                      resume: bool = False, shard_episodes: int = DEFAULT_SHARD_EPISODES,
-                     address: str | None = None) -> Path:
+                     address: str | None = None, noise: float = 0.0) -> Path:
     """Write a dataset folder from ``episodes`` episodes of each scene; returns ``out``.
 
     ``config``: a ``labeler.config.LabelerConfig`` (``min_visible`` overrides its field);
+    ``noise``: the share of the policy's decision periods in which the robot is turned off the
+    policy's course while the records keep the policy's own action (DART, ``policy.mixing.NoisyExpert``);
     ``image_size``: (width, height) of the camera; ``max_steps``: cut episodes short.
     Records are written in shards of ``shard_episodes`` episodes; ``resume`` keeps the complete
     shards of a killed run with the same settings and runs only the missing episodes."""
@@ -137,6 +142,8 @@ def generate_dataset(scenes: list[str] | str, episodes: int, seed: int, out: str
         raise ValueError(f"--scenes lists {', '.join(repeated)} more than once")
     if episodes < 1 or every < 1 or workers < 1 or shard_episodes < 1:
         raise ValueError("episodes, every, workers and shard_episodes must be >= 1")
+    if not 0.0 <= noise <= 1.0:
+        raise ValueError(f"noise must be in [0, 1], got {noise}")
     if policy.startswith("vlm"):
         raise ValueError("generate drives the robot with a baseline (oracle, sfm, straight), not a VLM")
     check_backend(backend)
@@ -148,9 +155,11 @@ def generate_dataset(scenes: list[str] | str, episodes: int, seed: int, out: str
     # everything that decides the records: a resumed run must have the same (workers never matter)
     plan = {"scenes": scenes, "episodes": episodes, "seed": int(seed), "every": every, "image_size": image_size,
             "policy": policy, "max_steps": max_steps, "labeler": cfg.to_dict(), "shard_episodes": shard_episodes}
+    if noise:   # absent at 0, so the datasets written before this option resume as they were
+        plan["noise"] = float(noise)
     writer = DatasetWriter(out, "simulator", seed, cfg, plan=plan, resume=resume)
     tasks = [EpisodeTask(scene, i, episode_seed(seed, scene, i), str(writer.out), every, int(seed),
-                         image_size, cfg.to_dict(), policy, max_steps)
+                         image_size, cfg.to_dict(), policy, max_steps, noise=float(noise))
              for scene in scenes for i in range(episodes)]
     shards = [tasks[k:k + shard_episodes] for k in range(0, len(tasks), shard_episodes)]
     done = {k for k in range(len(shards)) if resume and writer.finished_shard(k)}
@@ -183,7 +192,8 @@ def generate_dataset(scenes: list[str] | str, episodes: int, seed: int, out: str
                                               "image_size": list(image_size) if image_size else None,
                                               "policy": policy, "max_steps": max_steps,
                                               "shard_episodes": shard_episodes,
-                                              "round2": f"automatic: ground-truth groups, {policy} action"}})
+                                              "round2": f"automatic: ground-truth groups, {policy} action",
+                                              **({"noise": float(noise)} if noise else {})}})
     return writer.dest
 
 
@@ -210,6 +220,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image-size", type=_size, metavar="WxH", help="camera image size (default: the env's)")
     parser.add_argument("--policy", default="oracle", choices=("oracle", "sfm", "straight"),
                         help="baseline that drives the robot and gives the round-2 action (default oracle)")
+    parser.add_argument("--noise", type=fraction, default=0.0,
+                        help="DART: share of the policy's 1 s decision periods in which the robot is turned one or "
+                             "two headings off the policy's course; the records keep the policy's own action, so "
+                             "a model trained on them sees how to get back on course (default 0: off)")
     parser.add_argument("--min-visible", type=fraction,
                         help="least visible fraction of a labelled pedestrian (default 0.3)")
     parser.add_argument("--config", metavar="JSON", help="labeler thresholds (fields of labeler.config.LabelerConfig)")
@@ -230,7 +244,7 @@ def main(args: argparse.Namespace) -> int:
                            every=args.every, image_size=args.image_size, backend=args.backend,
                            policy=args.policy, min_visible=args.min_visible, config=config,
                            max_steps=args.max_steps, progress=not args.quiet, resume=args.resume,
-                           shard_episodes=args.shard_episodes, address=args.address)
+                           shard_episodes=args.shard_episodes, address=args.address, noise=args.noise)
     import json
 
     counts = json.loads((out / "manifest.json").read_text())["counts"]

@@ -69,7 +69,8 @@ def ground_goal(goal_robot_xy: Sequence[float], camera, config=None) -> dict[str
     gives the zone by ``zone_bounds``, as a box centre gives a pedestrian's (only the horizontal
     position counts, so a near goal below the image's bottom edge still has a zone). The distance
     is the ground distance from the camera centre, binned by ``distance_bounds_m``. ``where``
-    (``labeler.vocab.GOAL_PLACES``): ``in_view``; ``behind`` (depth <= 0, where u is meaningless);
+    (``labeler.vocab.GOAL_PLACES``): ``in_view``; ``behind_left`` / ``behind_right`` (depth <= 0,
+    where u is meaningless; the side of the robot's forward axis it lies on, left for y > 0);
     ``out_of_view_left`` / ``out_of_view_right`` (u outside [0, W]); the zone is None unless in view.
     """
     from labeler.config import LabelerConfig
@@ -81,7 +82,7 @@ def ground_goal(goal_robot_xy: Sequence[float], camera, config=None) -> dict[str
     u = float(uv[0, 0])
     zone = None
     if not depth[0] > 0:
-        where = "behind"
+        where = "behind_left" if y > 0 else "behind_right"
     elif u < 0:
         where = "out_of_view_left"
     elif u > camera.width:

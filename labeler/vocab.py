@@ -46,10 +46,13 @@ INTERACTIONS: tuple[tuple[str, str], ...] = (
     ("pass_by", "pass-by"),
     ("no_risk", "no risk"),
 )
-# Where the robot's goal is when it has no zone: behind the camera, or beside the image.
+# Where the robot's goal is when it has no zone: behind the camera, or beside the image; with the
+# side either way, since the way to turn towards it depends on it (a goal "behind the robot" alone
+# would leave a policy to guess, and the expert's turn to look like noise).
 GOAL_PLACES: tuple[tuple[str, str], ...] = (
     ("in_view", "in view"),
-    ("behind", "behind the robot"),
+    ("behind_left", "behind the robot on the left"),
+    ("behind_right", "behind the robot on the right"),
     ("out_of_view_left", "out of view on the left"),
     ("out_of_view_right", "out of view on the right"),
 )

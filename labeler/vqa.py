@@ -206,13 +206,13 @@ def groups_sentence(labels: Sequence[PedestrianLabel]) -> str:
 
 
 def goal_place(goal: Mapping[str, Any]) -> str:
-    """Where the goal is, in words: its zone, or "behind the robot" / "out of view on the left"."""
+    """Where the goal is, in words: its zone, or "behind the robot on the left" / "out of view on the left"."""
     return vocab.phrase("zone", goal["zone"]) if goal["where"] == "in_view" else _GOAL_PLACE_PHRASES[goal["where"]]
 
 
 def goal_sentence(goal: Mapping[str, Any]) -> str:
     """The goal of ``grounding.ground_goal`` in words, e.g. "The robot's goal is slightly to the
-    left at a far distance." (or "behind the robot", "out of view on the left" without a zone)."""
+    left at a far distance." (or "behind the robot on the right", "out of view on the left" without a zone)."""
     where = goal_place(goal)
     return f"The robot's goal is {where} at a {vocab.phrase('distance_bin', goal['distance_bin'])} distance."
 

@@ -35,7 +35,7 @@ _ZONE_HEADING = {"left": "left", "slightly_left": "slightly_left", "front": "str
 def seek_heading(goal: np.ndarray, camera: Mapping[str, Any] | None = None) -> str:
     """The heading that points at a robot-frame goal, by the zone the dataset's goal sentence gives
     it when the frame has a camera (``info["camera"]``): "slightly to the left" -> slightly_left,
-    out of view on the left -> left, behind -> the nearer side. So the expert's goal-seeking action
+    out of view on the left or behind the robot on the left -> left. So the expert's goal-seeking action
     is exactly what the round-2 question says of the goal. Without a camera: by bearing."""
     if not camera:
         return goal_heading(goal)
@@ -45,9 +45,7 @@ def seek_heading(goal: np.ndarray, camera: Mapping[str, Any] | None = None) -> s
     place = ground_goal(np.asarray(goal, dtype=float), Camera.from_info(camera))
     if place["where"] == "in_view":
         return _ZONE_HEADING[place["zone"]]
-    if place["where"] == "behind":
-        return "left" if goal[1] > 0 else "right"
-    return "left" if place["where"] == "out_of_view_left" else "right"
+    return "left" if place["where"] in ("out_of_view_left", "behind_left") else "right"
 
 
 class StraightPolicy(Policy):

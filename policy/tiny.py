@@ -58,7 +58,12 @@ class TinyConfig:
     text_heads: int = 4
     text_kv_heads: int = 2
     text_intermediate: int = 384
-    vocab_size: int = 1024
+    vocab_size: int = 2048
+    # BPE merges across spaces (phrase tokens such as " the pedestrian in the"), never across a
+    # newline or punctuation: the dataset's templated sentences take 77 tokens a record instead of
+    # 225 with word tokens, which makes training and every decision about 40% shorter. False:
+    # word-level tokens (GPT-2's pre-tokenizer), better for a very small vocabulary.
+    phrase_tokens: bool = True
     max_positions: int = 2048
     seed: int = 0
     # Pixel normalisation of the image processor (None: CLIP's). Training sets it from the dataset's
@@ -87,13 +92,25 @@ def default_corpus() -> list[str]:
             " ".join(f"the pedestrian in the {c} box" for c in COLOR_NAMES)]
 
 
-def train_tokenizer(texts: Iterable[str], vocab_size: int = 1024):
-    """A byte-level BPE tokenizer (round-trips any text exactly) trained on ``texts``."""
-    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
+# Phrase tokens stop at these: the chat template's line breaks (so a prompt ending in
+# "assistant\n" tokenizes as the start of every training answer does) and the answer's
+# punctuation (so "Final action:" and the action phrase stay separate tokens).
+PHRASE_BOUNDARIES = r"[\n.,:;!?()]"
+
+
+def train_tokenizer(texts: Iterable[str], vocab_size: int = 1024, phrases: bool = False):
+    """A byte-level BPE tokenizer (round-trips any text exactly) trained on ``texts``; ``phrases``:
+    tokens may span several words (see ``TinyConfig.phrase_tokens``)."""
+    from tokenizers import Regex, Tokenizer, decoders, models, pre_tokenizers, trainers
     from transformers import PreTrainedTokenizerFast
 
     backend = Tokenizer(models.BPE())
-    backend.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=True)
+    if phrases:
+        backend.pre_tokenizer = pre_tokenizers.Sequence([
+            pre_tokenizers.Split(Regex(PHRASE_BOUNDARIES), behavior="isolated"),
+            pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=False)])
+    else:
+        backend.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=True)
     backend.decoder = decoders.ByteLevel()
     trainer = trainers.BpeTrainer(
         vocab_size=vocab_size, min_frequency=1, special_tokens=SPECIAL_TOKENS,
@@ -116,7 +133,7 @@ def build_tiny_model(out_dir: str | Path, texts: Iterable[str] = (), config: Tin
 
     cfg = config or TinyConfig()
     out = Path(out_dir)
-    tokenizer = train_tokenizer([*default_corpus(), *texts], cfg.vocab_size)
+    tokenizer = train_tokenizer([*default_corpus(), *texts], cfg.vocab_size, phrases=cfg.phrase_tokens)
     size = {"height": cfg.image_size, "width": cfg.image_size}
     processor = LlavaOnevisionProcessor(
         image_processor=LlavaOnevisionImageProcessor(size=size, image_grid_pinpoints=[[cfg.image_size, cfg.image_size]],

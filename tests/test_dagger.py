@@ -1,16 +1,20 @@
-"""DAgger's mixed driver: who drives, who labels, and the aggregated dataset's tags."""
+"""The mixed drivers (DAgger's expert mix, DART's noisy expert): who drives, who labels, and the
+aggregated dataset's tags."""
 import json
 
 import numpy as np
 import pytest
 
 import autospatial_sim
-from apps.dagger import DaggerPlan, ExpertMix
+from apps.dagger import DaggerPlan
 from apps.generate import generate_dataset
 from autospatial_sim.rollout import RolloutHook, rollout
 from labeler.dataset import load_dataset
 from labeler.tools import merge_folders
 from policy import make_policy
+from policy.actions import HEADINGS, STOP, Action
+from policy.base import Policy, baseline_decision
+from policy.mixing import ExpertMix, NoisyExpert, turned
 
 
 class Keep(RolloutHook):
@@ -100,5 +104,58 @@ def test_plan_rejects_bad_values():
         DaggerPlan(model="m", data="d", out="o", beta=1.5)
     with pytest.raises(ValueError, match=">= 1"):
         DaggerPlan(model="m", data="d", out="o", iterations=0)
+    with pytest.raises(ValueError, match="batch must be >= 1"):
+        DaggerPlan(model="m", data="d", out="o", batch=0)
     assert DaggerPlan(model="m", data="d", out="o", beta=0.5).beta_at(3) == 0.125
     json.dumps(DaggerPlan(model="m", data="d", out="o").__dict__)
+
+
+class Stops(Policy):
+    """An expert that always stops."""
+
+    def decide(self, observation, info):
+        return baseline_decision(STOP)
+
+
+def test_noise_zero_is_the_expert_and_noise_moves_the_robot_off_its_course_with_the_expert_labelling():
+    oracle = drive(make_policy("oracle"), scene="crossing")
+    quiet = drive(NoisyExpert(make_policy("oracle"), 0.0), scene="crossing")
+    assert np.allclose(quiet.xy, oracle.xy) and quiet.labels == oracle.labels
+
+    noisy = drive(NoisyExpert(make_policy("oracle"), 0.5), scene="crossing")
+    assert not np.allclose(noisy.xy[:30], oracle.xy[:30])
+    # every label is the expert's answer in the state the robot is in, not the perturbed action
+    fresh = make_policy("oracle")
+    fresh.reset(seed=0)
+    assert noisy.labels == [fresh.act(obs, info).action for obs, info in noisy.states]
+    assert drive(NoisyExpert(make_policy("oracle"), 0.5), scene="crossing").xy == noisy.xy   # seeded
+
+
+def test_noise_holds_a_perturbation_for_a_decision_period_and_never_perturbs_a_stop():
+    steps = drivers(NoisyExpert(make_policy("oracle"), 0.5, period=5), 3)
+    runs = [steps[k:k + 5] for k in range(0, len(steps), 5)]
+    assert all(len(set(run)) == 1 for run in runs)
+    assert {run[0] for run in runs} == {True, False}
+    standing = drive(NoisyExpert(Stops(), 1.0))   # noise 1 perturbs every period, but never a stop
+    assert np.allclose(standing.xy, standing.xy[0]) and set(standing.labels) == {STOP}
+    for heading in HEADINGS:
+        for draw in np.linspace(0, 0.999, 9):
+            moved = turned(Action(heading, "slow"), float(draw))
+            gap = abs(HEADINGS.index(moved.heading) - HEADINGS.index(heading))
+            assert moved.speed == "slow" and 1 <= gap <= 2
+    assert {turned(Action("left", "normal"), d).heading for d in (0.0, 0.99)} == {"slightly_left", "straight"}
+    with pytest.raises(ValueError, match="noise"):
+        NoisyExpert(make_policy("oracle"), 1.5)
+
+
+def test_generate_with_noise_labels_the_states_off_the_experts_course(tmp_path):
+    small = dict(episodes=1, seed=1, every=2, image_size=(64, 48), max_steps=30, progress=False)
+    plain, _ = load_dataset(generate_dataset(["crossing"], out=tmp_path / "plain", **small))
+    records, manifest = load_dataset(generate_dataset(["crossing"], out=tmp_path / "noisy", noise=0.8, **small))
+    assert manifest["configuration"]["generate"]["noise"] == 0.8
+    assert "noise" not in load_dataset(tmp_path / "plain")[1]["configuration"]["generate"]
+    # the same frames, seen from other robot poses: the goal moves in the image
+    assert [r.id for r in records] == [r.id for r in plain]
+    assert [r.label["goal"] for r in records] != [r.label["goal"] for r in plain]
+    with pytest.raises(ValueError, match="noise must be in"):
+        generate_dataset(["crossing"], out=tmp_path / "bad", noise=1.5, **small)

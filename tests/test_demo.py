@@ -75,5 +75,10 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     assert "the control arm was trained for another compute" in capsys.readouterr().out
     retrained = extended["rows"][3]["steps"] - extended["rows"][0]["steps"]
     assert retrained > control_steps and json.loads((dagger / "dagger-plan.json").read_text())["iterations"] == 2
+    # every retraining, the control arm's too, continues at the plan's share of the start's learning rate
+    start_lr = json.loads((paths["model"] / "autospatial_model.json").read_text())["options"]["lr"]
+    for model in (dagger / "iter1" / "model", dagger / "iter2" / "model", dagger / "control" / "model"):
+        lr = json.loads((model / "autospatial_model.json").read_text())["options"]["lr"]
+        assert lr == pytest.approx(DaggerPlan.lr_scale * start_lr)
     with pytest.raises(ValueError, match="beta differ"):
         run_dagger(DaggerPlan(**{**held, "beta": 0.25}))

@@ -116,8 +116,17 @@ def test_goal_ahead_beside_and_behind():
     assert grounding.ground_goal((2.0, 5.0), GOAL_CAM, CFG)["where"] == "out_of_view_left"
     assert grounding.ground_goal((2.0, -5.0), GOAL_CAM, CFG)["where"] == "out_of_view_right"
     behind = grounding.ground_goal((-3.0, 0.5), GOAL_CAM, CFG)
-    assert behind["where"] == "behind" and behind["zone"] is None and behind["distance_bin"] == "close"
-    assert vqa.goal_sentence(behind) == "The robot's goal is behind the robot at a close distance."
+    assert behind["where"] == "behind_left" and behind["zone"] is None and behind["distance_bin"] == "close"
+    assert vqa.goal_sentence(behind) == "The robot's goal is behind the robot on the left at a close distance."
+    # the side says which way to turn: the expert's goal-seeking heading is the side the text names
+    from policy.baselines import seek_heading
+
+    camera = {"K": GOAL_CAM.K.tolist(), "width": GOAL_CAM.width, "height": GOAL_CAM.height,
+              "T_robot_camera": GOAL_CAM.T_robot_camera.tolist()}
+    for goal, where, heading in (((-3.0, 0.5), "behind_left", "left"), ((-3.0, -0.5), "behind_right", "right"),
+                                 ((2.0, 5.0), "out_of_view_left", "left")):
+        assert grounding.ground_goal(goal, GOAL_CAM, CFG)["where"] == where
+        assert seek_heading(np.array(goal), camera) == heading
     # within the field of view but off the axis: the side of the image it projects to
     assert grounding.ground_goal((5.0, 1.5), GOAL_CAM, CFG)["zone"] == "slightly_left"
     assert grounding.ground_goal((5.0, -3.5), GOAL_CAM, CFG)["zone"] == "right"

@@ -186,8 +186,8 @@ def test_output_folder_with_foreign_files_is_refused(tmp_path):
 def test_goal_sentence_and_round2_question():
     far_left = {"where": "in_view", "zone": "slightly_left", "distance_bin": "far", "distance_m": 10.0}
     assert vqa.goal_sentence(far_left) == "The robot's goal is slightly to the left at a far distance."
-    assert vqa.goal_sentence({"where": "behind", "zone": None, "distance_bin": "close", "distance_m": 4.0}) == (
-        "The robot's goal is behind the robot at a close distance.")
+    assert vqa.goal_sentence({"where": "behind_right", "zone": None, "distance_bin": "close", "distance_m": 4.0}) == (
+        "The robot's goal is behind the robot on the right at a close distance.")
     beside = {"where": "out_of_view_left", "zone": None, "distance_bin": "very_close", "distance_m": 1.0}
     assert vqa.goal_sentence(beside) == "The robot's goal is out of view on the left at a very close distance."
     assert vqa.round2_question(template=1, goal=far_left) == vqa.ROUND2_QUESTIONS[1] + " " + vqa.goal_sentence(far_left)

@@ -27,6 +27,24 @@ def test_tokenizer_round_trips_and_has_the_special_tokens():
     assert len(tok(" pedestrian", add_special_tokens=False)["input_ids"]) == 1
 
 
+def test_phrase_tokens_span_words_but_never_a_line_break_or_punctuation():
+    from policy.tiny import default_corpus
+
+    sentences = [f"Perception: The pedestrian in the {c} box is on the {side} at a close distance.\nFinal action: "
+                 f"move {side} at normal speed" for c in ("red", "blue", "green") for side in ("left", "right")]
+    corpus = [*default_corpus(), *sentences]
+    words, phrases = train_tokenizer(corpus, vocab_size=2048), train_tokenizer(corpus, vocab_size=2048, phrases=True)
+    for text in sentences:
+        ids = phrases(text, add_special_tokens=False)["input_ids"]
+        assert phrases.decode(ids) == text
+        pieces = [phrases.decode([i]) for i in ids]
+        # a piece holding a boundary character is that character alone
+        assert all(len(p) == 1 for p in pieces if any(ch in p for ch in "\n.,:;!?()"))
+        assert len(ids) < 0.6 * len(words(text, add_special_tokens=False)["input_ids"])
+    # the answer to parse stays whole after "Final action:"
+    assert phrases.decode(phrases(sentences[0], add_special_tokens=False)["input_ids"][-1:]) == " move left at normal speed"
+
+
 def test_builds_saves_and_reloads_through_the_auto_classes_offline(tiny_dir):
     from transformers import AutoModelForImageTextToText, AutoProcessor
 

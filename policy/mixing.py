@@ -1,0 +1,111 @@
+"""Drivers that act with one policy and label with the expert: the data-collection side of
+imitation learning.
+
+Both return, every step, a :class:`Mixed`: the command that drives the robot, and the expert's
+own action and reason for the state the robot is in, which is what a dataset records as the
+label. They differ in whose mistakes move the robot off the expert's course:
+
+- :class:`ExpertMix` (DAgger, Ross et al. 2011): the learner drives and the expert takes each of
+  its decisions with probability ``beta``; the states are the learner's own.
+- :class:`NoisyExpert` (DART, Laskey et al. 2017): the expert drives, but some of its decision
+  periods are replaced by its action turned one or two headings to a side; the states are the
+  ones a slightly wrong learner reaches, and collecting them needs no trained model.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from policy.actions import HEADINGS, Action
+
+# The VLM's decision period (policy.vlm.VLMConfig.decision_period): a learner's mistake lasts this long.
+LEARNER_PERIOD = 5
+NOISE_TURNS = (-2, -1, 1, 2)   # heading steps of a perturbation (HEADINGS order: - is to the left)
+
+
+@dataclass
+class Mixed:
+    """What a mixed driver returns each step: the driver's command, the expert's label."""
+
+    command: np.ndarray
+    action: Any             # the expert's action for this state: the label
+    reason: Any             # the expert's reason: the round-2 explanation
+    decision_time_s: float
+    expert_drove: bool
+
+
+class ExpertMix:
+    """Drives with the learner, handing each of its decisions to the expert with probability
+    ``beta`` (drawn from the episode's seed); every step reports the expert's action and reason."""
+
+    name = "dagger-mix"
+
+    def __init__(self, learner: Any, expert: Any, beta: float) -> None:
+        self.learner, self.expert, self.beta = learner, expert, float(beta)
+        self._rng = np.random.default_rng(0)
+        self._expert_drives = False
+
+    def reset(self, seed: int | None = None) -> None:
+        self.learner.reset(seed=seed)
+        self.expert.reset(seed=seed)
+        self._rng = np.random.default_rng([0 if seed is None else int(seed), 0xDA66E4])
+        self._expert_drives = False
+
+    def act(self, observation: Any, info: Any) -> Mixed:
+        expert = self.expert.act(observation, info)
+        learner = self.learner.act(observation, info)  # every step: it holds its decision in between
+        if learner.decided:
+            self._expert_drives = bool(self._rng.random() < self.beta)
+        driver = expert if self._expert_drives else learner
+        return Mixed(driver.command, expert.action, expert.reason, learner.decision_time_s, self._expert_drives)
+
+
+def turned(action: Action, draw: float) -> Action:
+    """``action`` with its heading moved one or two places along HEADINGS, to either side, the
+    move picked by ``draw`` in [0, 1) among those that stay in the vocabulary (from "left": only
+    to the right)."""
+    here = HEADINGS.index(action.heading)
+    moves = [m for m in NOISE_TURNS if 0 <= here + m < len(HEADINGS)]
+    return Action(HEADINGS[here + moves[min(int(draw * len(moves)), len(moves) - 1)]], action.speed)
+
+
+class NoisyExpert:
+    """The expert drives; at the start of every ``period`` steps, with probability ``noise``
+    (drawn from the episode's seed), the robot instead holds the expert's action of that moment
+    turned by one or two headings for the period, as a learner that misjudges the heading would.
+    A stop is never perturbed (the expert stopping for someone stays safe). Every step reports
+    the expert's own action and reason for the state: the label, never the perturbed action."""
+
+    name = "noisy-expert"
+
+    def __init__(self, expert: Any, noise: float, period: int = LEARNER_PERIOD) -> None:
+        if not 0.0 <= noise <= 1.0:
+            raise ValueError(f"noise must be in [0, 1], got {noise}")
+        if period < 1:
+            raise ValueError(f"period must be >= 1 step, got {period}")
+        self.expert, self.noise, self.period = expert, float(noise), int(period)
+        self._rng = np.random.default_rng(0)
+        self._steps, self._perturbed = 0, None
+
+    def reset(self, seed: int | None = None) -> None:
+        self.expert.reset(seed=seed)
+        self._rng = np.random.default_rng([0 if seed is None else int(seed), 0xDA27])
+        self._steps, self._perturbed = 0, None
+
+    def act(self, observation: Any, info: Any) -> Mixed:
+        expert = self.expert.act(observation, info)
+        if self._steps % self.period == 0:
+            # both draws every period, so one period's outcome never shifts the next one's
+            perturb, draw = self._rng.random() < self.noise, float(self._rng.random())
+            self._perturbed = turned(expert.action, draw) if perturb and expert.action.speed != "stop" else None
+        self._steps += 1
+        command = expert.command
+        if self._perturbed is not None:
+            command = self.expert.controller.command(self._perturbed, current=observation.get("velocity"),
+                                                     dt=info.get("dt"))
+        return Mixed(command, expert.action, expert.reason, expert.decision_time_s, self._perturbed is None)
+
+
+__all__ = ["ExpertMix", "LEARNER_PERIOD", "Mixed", "NoisyExpert", "turned"]
