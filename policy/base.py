@@ -18,6 +18,10 @@ from policy.actions import STOP, Action
 from policy.answer import ANSWER_PARTS
 from policy.controller import ActionController, RobotLimits
 
+# Env steps between a conversation policy's decisions (the VLM's, an endpoint's; 1 s at the scenes'
+# 0.2 s step): the action is held in between. Also how long a DART perturbation lasts (policy/mixing.py).
+VLM_DECISION_PERIOD = 5
+
 
 @dataclass
 class PolicyOutput:

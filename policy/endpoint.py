@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from labeler.config import LabelerConfig
+from policy.base import VLM_DECISION_PERIOD
 from policy.vlm import Answer, AskFailure, ConversationPolicy, check_conversation_settings
 
 API_KEY_VARIABLES = ("AUTOSPATIAL_API_KEY", "OPENAI_API_KEY")
@@ -177,7 +178,7 @@ class EndpointConfig:
     :class:`policy.vlm.VLMConfig` mean the same; ``None`` = from the server's model card
     (``serve``) or the default."""
 
-    decision_period: int = 5
+    decision_period: int = VLM_DECISION_PERIOD
     max_new_tokens: int = 384
     rounds: int = 2
     with_goal: bool = True

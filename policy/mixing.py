@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 
 from policy.actions import HEADINGS, Action
+from policy.base import VLM_DECISION_PERIOD
 
-# The VLM's decision period (policy.vlm.VLMConfig.decision_period): a learner's mistake lasts this long.
-LEARNER_PERIOD = 5
+LEARNER_PERIOD = VLM_DECISION_PERIOD   # a learner's mistake lasts one of its decisions
 NOISE_TURNS = (-2, -1, 1, 2)   # heading steps of a perturbation (HEADINGS order: - is to the left)
 
 

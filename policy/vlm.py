@@ -32,7 +32,7 @@ from labeler.marking import PALETTE, draw_marks, select_marked
 from labeler.model import Camera
 from policy.actions import STOP, parse_action
 from policy.answer import parse_answer
-from policy.base import Decision, Policy
+from policy.base import VLM_DECISION_PERIOD, Decision, Policy
 from policy.conversation import user_message
 from policy.prompts import system_prompt
 
@@ -75,7 +75,7 @@ class VLMConfig:
     boxes as the training images; set them here only to override that.
     """
 
-    decision_period: int = 5        # env steps between decisions; the action is held in between
+    decision_period: int = VLM_DECISION_PERIOD   # env steps between decisions; the action is held in between
     max_new_tokens: int = 384
     rounds: int = 2                 # 2: the dataset's two questions; 1: one question (vanilla models)
     with_goal: bool = True          # state the goal in round 2, as simulated records do
