@@ -119,15 +119,17 @@ def visit_episode(task: VisitTask) -> tuple[list, dict[str, Any]]:
     return records, {**entry, "beta": task.beta}
 
 
-# Settings a run may change when it is started again in the same folder: where and how many at a
-# time the episodes run never changes the results (backend, batch), and iteration i never depends on how many follow
-# it (more iterations extend a run; the control arm is redone for the new compute).
-RESUMABLE_CHANGES = ("backend", "address", "batch", "iterations")
+# Settings a run may change when it is started again in the same folder. Where and how many at a
+# time the episodes run never changes the results, so the plan file leaves them out; iteration i
+# never depends on how many follow it (more iterations extend a run; the control arm is redone for
+# the new compute).
+NEVER_CHANGE_RESULTS = ("backend", "address", "batch")
+RESUMABLE_CHANGES = ("iterations",)
 
 
 def _check_plan(out: Path, plan: DaggerPlan) -> None:
     path = out / "dagger-plan.json"
-    wanted = json.loads(json.dumps({k: v for k, v in asdict(plan).items() if k not in ("backend", "address", "batch")}))
+    wanted = json.loads(json.dumps({k: v for k, v in asdict(plan).items() if k not in NEVER_CHANGE_RESULTS}))
     if path.exists():
         held = read_json(path, ValueError, "DAgger plan")
         fixed = [k for k in wanted if k not in RESUMABLE_CHANGES and held.get(k) != wanted[k]]

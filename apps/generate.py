@@ -155,8 +155,9 @@ def generate_dataset(scenes: list[str] | str, episodes: int, seed: int, out: str
     # everything that decides the records: a resumed run must have the same (workers never matter)
     plan = {"scenes": scenes, "episodes": episodes, "seed": int(seed), "every": every, "image_size": image_size,
             "policy": policy, "max_steps": max_steps, "labeler": cfg.to_dict(), "shard_episodes": shard_episodes}
-    if noise:   # absent at 0, so the datasets written before this option resume as they were
-        plan["noise"] = float(noise)
+    # absent at 0, so the datasets written before this option resume (and read) as they were
+    noise_setting = {"noise": float(noise)} if noise else {}
+    plan.update(noise_setting)
     writer = DatasetWriter(out, "simulator", seed, cfg, plan=plan, resume=resume)
     tasks = [EpisodeTask(scene, i, episode_seed(seed, scene, i), str(writer.out), every, int(seed),
                          image_size, cfg.to_dict(), policy, max_steps, noise=float(noise))
@@ -193,7 +194,7 @@ def generate_dataset(scenes: list[str] | str, episodes: int, seed: int, out: str
                                               "policy": policy, "max_steps": max_steps,
                                               "shard_episodes": shard_episodes,
                                               "round2": f"automatic: ground-truth groups, {policy} action",
-                                              **({"noise": float(noise)} if noise else {})}})
+                                              **noise_setting}})
     return writer.dest
 
 

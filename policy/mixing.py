@@ -21,7 +21,6 @@ import numpy as np
 from policy.actions import HEADINGS, Action
 from policy.base import VLM_DECISION_PERIOD
 
-LEARNER_PERIOD = VLM_DECISION_PERIOD   # a learner's mistake lasts one of its decisions
 NOISE_TURNS = (-2, -1, 1, 2)   # heading steps of a perturbation (HEADINGS order: - is to the left)
 
 
@@ -72,7 +71,8 @@ def turned(action: Action, draw: float) -> Action:
 
 
 class NoisyExpert:
-    """The expert drives; at the start of every ``period`` steps, with probability ``noise``
+    """The expert drives; at the start of every ``period`` steps (default: the VLM's decision
+    period, so a perturbation lasts as long as one wrong decision of a learner), with probability ``noise``
     (drawn from the episode's seed), the robot instead holds the expert's action of that moment
     turned by one or two headings for the period, as a learner that misjudges the heading would.
     A stop is never perturbed (the expert stopping for someone stays safe). Every step reports
@@ -80,7 +80,7 @@ class NoisyExpert:
 
     name = "noisy-expert"
 
-    def __init__(self, expert: Any, noise: float, period: int = LEARNER_PERIOD) -> None:
+    def __init__(self, expert: Any, noise: float, period: int = VLM_DECISION_PERIOD) -> None:
         if not 0.0 <= noise <= 1.0:
             raise ValueError(f"noise must be in [0, 1], got {noise}")
         if period < 1:
@@ -108,4 +108,4 @@ class NoisyExpert:
         return Mixed(command, expert.action, expert.reason, expert.decision_time_s, self._perturbed is None)
 
 
-__all__ = ["ExpertMix", "LEARNER_PERIOD", "Mixed", "NoisyExpert", "turned"]
+__all__ = ["ExpertMix", "Mixed", "NoisyExpert", "turned"]

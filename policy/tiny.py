@@ -61,7 +61,7 @@ class TinyConfig:
     vocab_size: int = 2048
     # BPE merges across spaces (phrase tokens such as " the pedestrian in the"), never across a
     # newline or punctuation: the dataset's templated sentences take 77 tokens a record instead of
-    # 225 with word tokens, which makes training and every decision about 40% shorter. False:
+    # 225 with word tokens, which makes a training step about half as long (0.3 s vs 0.6 s). False:
     # word-level tokens (GPT-2's pre-tokenizer), better for a very small vocabulary.
     phrase_tokens: bool = True
     max_positions: int = 2048
