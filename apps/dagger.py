@@ -246,7 +246,7 @@ def _vlm_name(metrics: dict[str, Any]) -> str:
     return metrics["config"]["policy_names"][0]
 
 
-def _pooled(metrics: dict[str, Any], policy: str | None = None) -> dict[str, float | None]:
+def pooled_metrics(metrics: dict[str, Any], policy: str | None = None) -> dict[str, float | None]:
     """Means over every episode of ``policy`` (all scenes pooled)."""
     rows = [r for r in metrics["episodes"] if policy is None or r["policy"] == policy]
     out: dict[str, float | None] = {"episodes": float(len(rows))}
@@ -346,7 +346,7 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
     first = stages.run("evaluating the starting model beside the oracle and straight",
                        lambda: evaluate_model(plan, start, out / "iter0" / "eval"))
     rows = [{"run": "iter0", "steps": _steps(start), "records": read_marker(start)["counts"]["used"],
-             **_pooled(first, _vlm_name(first))}]
+             **pooled_metrics(first, _vlm_name(first))}]
     model = start
     # every retraining (and the control arm) peaks at the same rate: a share of the starting model's
     lr = plan.lr_scale * float(read_marker(start)["options"]["lr"])
@@ -361,7 +361,7 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
         metrics = stages.run(f"iteration {i}: closed-loop evaluation", lambda: evaluate_model(plan, model,
                                                                                               folder / "eval"))
         rows.append({"run": f"iter{i}", "steps": rows[-1]["steps"] + int(marker["steps"]),
-                     "records": marker["counts"]["used"], **_pooled(metrics, _vlm_name(metrics))})
+                     "records": marker["counts"]["used"], **pooled_metrics(metrics, _vlm_name(metrics))})
     epochs = control_epochs(plan, out)
     control_model = out / "control" / "model"
 
@@ -376,8 +376,8 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
 
     control = stages.run(f"control: {epochs:.2f} more epochs of the starting dataset, same evaluation", control_arm)
     rows.append({"run": "control", "steps": rows[0]["steps"] + _steps(control_model),
-                 "records": read_marker(control_model)["counts"]["used"], **_pooled(control, _vlm_name(control))})
-    refs = {name: _pooled(first, name) for name in BASELINES}
+                 "records": read_marker(control_model)["counts"]["used"], **pooled_metrics(control, _vlm_name(control))})
+    refs = {name: pooled_metrics(first, name) for name in BASELINES}
     write_json(out / "curve.json", {"rows": rows, "reference": refs})
     plot = write_curve(out, rows, refs)
     print((out / "curve.md").read_text(encoding="utf-8"))

@@ -1,4 +1,4 @@
-"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (about 13.5
+"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (about 14
 minutes on 2 cores; --quick is the CI size).
 
     OUT/data/            a small simulated spatial VQA dataset (the oracle driving with DART noise),
@@ -16,6 +16,7 @@ Each stage skips what a previous run of the same plan in OUT already finished.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import time
@@ -29,7 +30,7 @@ from autospatial_common.files import write_json
 
 @dataclass(frozen=True)
 class DemoPlan:
-    """Sizes of every stage (the full demo: about 13.5 minutes on 2 cores, 4.5 of them the first
+    """Sizes of every stage (the full demo: about 14 minutes on 2 cores, 4 of them the first
     training and 3 the control arm; README)."""
 
     data_scenes: tuple[str, ...]
@@ -51,12 +52,16 @@ class DemoPlan:
     seed: int = 0
 
 
-# the full demo (about 13.5 minutes on 2 cores, README); `train` runs with its defaults
+# the full demo (about 14 minutes on 2 cores, README); `train` runs with its defaults. Three DAgger
+# iterations of 6 visited episodes per scene at half an epoch each: on 30 held-out episodes the
+# final model reaches the goal in 0.80 and collides in 0.17 (0.60 / 0.20 with seed=1; README
+# "Closed loop", bench/bench_closed_loop.py); two iterations of 3 episodes at a full epoch added
+# too little visited data to move it (0.53 / 0.37).
 FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walking_group", "frontal_approach",
                              "dense_crowd"),
                 data_episodes=8, label_every=2, test_fraction=0.1, epochs=None, bench_records=40,
                 eval_scenes=("crossing", "overtaking", "frontal_approach"), eval_episodes=3, time_limit=None,
-                data_noise=0.3, dagger_iterations=2)
+                data_noise=0.3, dagger_iterations=3, dagger_episodes=6, dagger_epochs=0.5)
 QUICK = DemoPlan(data_scenes=("crossing", "frontal_approach"), data_episodes=1, label_every=10, test_fraction=0.5,
                  epochs=1.0, bench_records=4, eval_scenes=("frontal_approach",), eval_episodes=1, time_limit=4.0,
                  downsample_empty=1, dagger_episodes=1, dagger_epochs=0.5)
@@ -193,7 +198,10 @@ def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, Any], pl
     for name, ref in curve["reference"].items():
         lines.append(f"| {name} | - | {fmt(ref['success'])} | {fmt(ref['collision'])} | "
                      f"{fmt(ref['min_distance_m'])} |")
-    lines += ["", "![learning curve](dagger/curve.png)", "", "Files:", "",
+    lines += ["", f"With {plan.eval_episodes} seeds per scene one episode moves a rate by "
+              f"{1 / (plan.eval_episodes * len(plan.eval_scenes)):.2f}; the same models on 10 seeds per scene: "
+              f"`python bench/bench_closed_loop.py --demo {out}`.",
+              "", "![learning curve](dagger/curve.png)", "", "Files:", "",
               *[f"- {name}: `{path}`" for name, path in paths.items()], ""]
     summary = out / "demo.md"
     summary.write_text("\n".join(lines), encoding="utf-8")
@@ -201,10 +209,13 @@ def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, Any], pl
 
 
 def run_demo(out: str | Path = "runs/demo", quick: bool = False, workers: int = 2,
-             retrain: bool = False) -> dict[str, Path]:
-    """Run every stage; returns the paths of what it wrote."""
+             retrain: bool = False, seed: int | None = None) -> dict[str, Path]:
+    """Run every stage; returns the paths of what it wrote. ``seed``: the plan's seed (the data,
+    the training and the visited episodes; never the held-out seeds) instead of its own."""
     out = Path(out)
     plan = QUICK if quick else FULL
+    if seed is not None:
+        plan = dataclasses.replace(plan, seed=seed)
     _check_plan(out, plan)
     stages = Stages(3 + 1 + 3 * plan.dagger_iterations + 1 + 1)
     data = stages.run("generating the spatial VQA dataset", lambda: make_dataset(out, plan, workers))
@@ -226,14 +237,18 @@ def run_demo(out: str | Path = "runs/demo", quick: bool = False, workers: int = 
     return {**paths, "summary": summary}
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from autospatial_common.args import positive_int
+    from autospatial_common.args import non_negative_int, positive_int
 
     p.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
     p.add_argument("--quick", action="store_true", help="CI size: a minute or two, numbers are not meaningful")
     p.add_argument("--workers", type=positive_int, default=2, help="worker processes (default: 2)")
     p.add_argument("--retrain", action="store_true", help="train the tiny VLM even if OUT/model exists")
+    p.add_argument("--seed", type=non_negative_int, default=None,
+                   help=f"seed of the data, the training and the visited episodes (default {FULL.seed}); the "
+                        f"held-out seeds (from {FULL.eval_seed}) stay: another seed shows how much of a result is "
+                        "chance")
 
 
 def main(args: argparse.Namespace) -> int:
-    run_demo(args.out, quick=args.quick, workers=args.workers, retrain=args.retrain)
+    run_demo(args.out, quick=args.quick, workers=args.workers, retrain=args.retrain, seed=args.seed)
     return 0

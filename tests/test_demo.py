@@ -34,6 +34,7 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     vlm = [r for r in data["episodes"] if r["policy"] == "vlm-model"]
     assert vlm and all(r["metrics"]["decisions"] > 0 for r in vlm)
     assert (final_eval / "report.md").exists() and "DAgger iteration 1" in paths["summary"].read_text()
+    assert f"bench/bench_closed_loop.py --demo {out}" in paths["summary"].read_text()
     # DAgger: the model's own states, labelled by the oracle, joined the data it retrains on
     curve = json.loads((out / "dagger" / "curve.json").read_text())
     assert [r["run"] for r in curve["rows"]] == ["iter0", "iter1", "control"]
@@ -60,6 +61,8 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     assert "reusing" in again.split("iteration 1: the model drives")[1].split("\n")[1]
     with pytest.raises(EvaluationError, match="other settings"):
         run_demo(out, quick=False, workers=1)
+    with pytest.raises(EvaluationError, match="other settings"):   # another seed is another run
+        run_demo(out, quick=True, workers=1, seed=QUICK.seed + 1)
 
     # More iterations extend the run in the same folder: iteration 1 is kept, iteration 2 added,
     # and the control arm trained again for the new compute.
