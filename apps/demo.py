@@ -38,7 +38,10 @@ class DemoPlan:
     label_every: int
     test_fraction: float
     epochs: float | None              # None: train's default (5 for the tiny model)
-    bench_records: int
+    # test records the spatial benchmark answers (None: the whole test split). The first 40 of the
+    # full demo's split came from two standing_group episodes and scored 0.738 where the whole split
+    # (224 records, 5 episodes) scores 0.583.
+    bench_records: int | None
     eval_scenes: tuple[str, ...]      # DAgger visits and evaluates these
     eval_episodes: int                # held-out seeds per scene
     time_limit: float | None          # seconds per episode (None: each scene's own)
@@ -54,12 +57,12 @@ class DemoPlan:
 
 # the full demo (about 14 minutes on 2 cores, README); `train` runs with its defaults. Three DAgger
 # iterations of 6 visited episodes per scene at half an epoch each: on 30 held-out episodes the
-# final model reaches the goal in 0.80 and collides in 0.17 (0.60 / 0.20 with seed=1; README
-# "Closed loop", bench/bench_closed_loop.py); two iterations of 3 episodes at a full epoch added
-# too little visited data to move it (0.53 / 0.37).
+# final model reaches the goal in 0.80 and collides in 0.17 (0.60 / 0.20 and 0.60 / 0.23 with
+# seeds 1 and 2; README "Closed loop", bench/bench_closed_loop.py); two iterations of 3 episodes
+# at a full epoch added too little visited data to move it (0.53 / 0.37).
 FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walking_group", "frontal_approach",
                              "dense_crowd"),
-                data_episodes=8, label_every=2, test_fraction=0.1, epochs=None, bench_records=40,
+                data_episodes=8, label_every=2, test_fraction=0.1, epochs=None, bench_records=None,
                 eval_scenes=("crossing", "overtaking", "frontal_approach"), eval_episodes=3, time_limit=None,
                 data_noise=0.3, dagger_iterations=3, dagger_episodes=6, dagger_epochs=0.5)
 QUICK = DemoPlan(data_scenes=("crossing", "frontal_approach"), data_episodes=1, label_every=10, test_fraction=0.5,
@@ -133,7 +136,7 @@ def train_model(out: Path, data: Path, plan: DemoPlan, retrain: bool) -> Path:
 
 
 def bench_model(out: Path, model: Path, data: Path, plan: DemoPlan) -> dict[str, Any]:
-    """Answer the first test records with the model and score the answers."""
+    """Answer the test records (the first ``plan.bench_records``, or all) with the model and score them."""
     from eval.spatial import answer_with_model, format_scores, score_predictions
 
     folder = out / "spatial"
