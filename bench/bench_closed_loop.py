@@ -3,7 +3,7 @@
 Evaluates, on held-out seeds (default 1000-1009 of crossing, overtaking and frontal_approach:
 30 episodes a row, never used by `generate` or the DAgger visits), the model as trained, the model
 after every DAgger iteration, the control arm (the same optimizer steps as more epochs of the
-first data), each in its own evaluation beside the oracle and the straight baseline on the same
+first data), each in its own evaluation, and the oracle and the straight baseline once on the same
 seeds, and prints the table and each target with the measured value:
 
 - the final model's success >= 0.7;
@@ -29,19 +29,16 @@ sys.path.insert(0, str(ROOT))
 
 
 def models_of(demo: Path) -> list[tuple[str, Path]]:
-    """(run name, model folder) of a demo folder (OUT/model, OUT/dagger/iterI/model, control) or of
-    a DAgger folder (its iterations and control; the start is named in its plan file)."""
+    """(run name, model folder) of a demo folder or of a DAgger folder, from its plan file: the
+    start, every iteration's model and the control arm (apps/dagger.py's layout)."""
     dagger = demo / "dagger" if (demo / "dagger").is_dir() else demo
-    plan = dagger / "dagger-plan.json"
-    if not plan.exists():
-        raise SystemExit(f"--demo {demo}: no DAgger run in it (no {plan})")
-    start = Path(json.loads(plan.read_text(encoding="utf-8"))["model"])
-    found = [("as trained", start)]
-    iterations = sorted((p for p in dagger.glob("iter*/model") if p.parent.name[4:].isdigit()),
-                        key=lambda p: int(p.parent.name[4:]))
-    found += [(f"DAgger {p.parent.name[4:]}", p) for p in iterations if p.parent.name != "iter0"]
-    if (dagger / "control" / "model").is_dir():
-        found.append(("control", dagger / "control" / "model"))
+    plan_file = dagger / "dagger-plan.json"
+    if not plan_file.exists():
+        raise SystemExit(f"--demo {demo}: no DAgger run in it (no {plan_file})")
+    plan = json.loads(plan_file.read_text(encoding="utf-8"))
+    found = [("as trained", Path(plan["model"]))]
+    found += [(f"DAgger {i}", dagger / f"iter{i}" / "model") for i in range(1, plan["iterations"] + 1)]
+    found.append(("control", dagger / "control" / "model"))
     missing = [str(path) for _, path in found if not (path / "autospatial_model.json").exists()]
     if missing:
         raise SystemExit(f"--demo {demo}: unfinished models: {', '.join(missing)}")
@@ -49,17 +46,19 @@ def models_of(demo: Path) -> list[tuple[str, Path]]:
 
 
 def main() -> int:
+    from autospatial_common.args import csv_list, positive_int
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--demo", default="runs/demo", help="a finished demo folder, or a DAgger --out folder")
-    p.add_argument("--scenes", default="crossing,overtaking,frontal_approach", help="comma list of scenes")
-    p.add_argument("--episodes", type=int, default=10, help="held-out seeds per scene (default 10)")
+    p.add_argument("--scenes", type=csv_list, default=["crossing", "overtaking", "frontal_approach"],
+                   help="comma list of scenes")
+    p.add_argument("--episodes", type=positive_int, default=10, help="held-out seeds per scene (default 10)")
     p.add_argument("--seed", type=int, default=1000, help="first held-out seed (default 1000)")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--workers", type=positive_int, default=2)
     p.add_argument("--out", default=None, help="evaluation folder (default: DEMO/held-out)")
     args = p.parse_args()
-    if args.episodes < 1 or args.workers < 1:
-        raise SystemExit("--episodes and --workers must be >= 1")
 
+    from apps.dagger import BASELINES, DaggerPlan
     from apps.dagger import format_value as fmt
     from apps.dagger import pooled_metrics as pooled
     from eval.runner import evaluate
@@ -67,38 +66,41 @@ def main() -> int:
 
     demo = Path(args.demo)
     models = models_of(demo)
-    scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
+    scenes = args.scenes
     root = Path(args.out) if args.out else demo / "held-out"
-    results = []   # one evaluation per model (their folders share the name "model"), baselines beside each
-    for run, path in models:
-        print(f"\n{run}: {path}", flush=True)
-        results.append(evaluate([f"vlm:{path}", "oracle", "straight"], scenes, args.episodes, args.seed,
-                                root / run.replace(" ", "-"), workers=args.workers, batch=5))
 
-    table = {run: pooled(m, m["config"]["policy_names"][0]) for (run, _), m in zip(models, results)}
-    steps = {run: int(read_marker(path).get("steps") or 0) for run, path in models}
-    oracle, straight = pooled(results[0], "oracle"), pooled(results[0], "straight")
-    n = oracle["episodes"]
-    print(f"\nheld-out seeds {args.seed}-{args.seed + args.episodes - 1} of {', '.join(scenes)}: {n:.0f} episodes a row\n")
+    def run(specs: list[str], folder: str) -> dict:
+        return evaluate(specs, scenes, args.episodes, args.seed, root / folder, workers=args.workers,
+                        batch=DaggerPlan.batch)
+
+    # one evaluation per model (their folders share the name "model"), the baselines once
+    baselines = run(list(BASELINES), "baselines")
+    table = {}
+    for name, path in models:
+        print(f"\n{name}: {path}", flush=True)
+        metrics = run([f"vlm:{path}"], name.replace(" ", "-"))
+        table[name] = pooled(metrics, metrics["config"]["policy_names"][0])
+    steps = {name: int(read_marker(path).get("steps") or 0) for name, path in models}
+    oracle, straight = (pooled(baselines, name) for name in BASELINES)
+    print(f"\nheld-out seeds {args.seed}-{args.seed + args.episodes - 1} of {', '.join(scenes)}: "
+          f"{oracle['episodes']:.0f} episodes a row\n")
     print("| run | own training steps | success | collision | min distance (m) |\n|---|---|---|---|---|")
-    for run, row in table.items():
-        print(f"| {run} | {steps[run]} | {fmt(row['success'])} | {fmt(row['collision'])} | "
+    for name, row in table.items():
+        print(f"| {name} | {steps[name]} | {fmt(row['success'])} | {fmt(row['collision'])} | "
               f"{fmt(row['min_distance_m'])} |")
-    for run, row in (("oracle", oracle), ("straight", straight)):
-        print(f"| {run} | - | {fmt(row['success'])} | {fmt(row['collision'])} | {fmt(row['min_distance_m'])} |")
+    for name, row in zip(BASELINES, (oracle, straight)):
+        print(f"| {name} | - | {fmt(row['success'])} | {fmt(row['collision'])} | {fmt(row['min_distance_m'])} |")
 
-    final_run = [run for run in table if run.startswith("DAgger")][-1:] or ["as trained"]
-    final = table[final_run[0]]
+    final_run = models[-2][0]            # the last iteration (the control arm comes after it)
+    final, control = table[final_run], table["control"]
     limit = straight["collision"] / 2
-    checks = [(f"{final_run[0]}: success >= 0.70", final["success"] >= 0.7, f"{final['success']:.2f}"),
-              (f"{final_run[0]}: collision <= straight / 2 = {limit:.2f}", final["collision"] <= limit,
-               f"{final['collision']:.2f}")]
-    if "control" in table:
-        control = table["control"]
-        better = final["success"] > control["success"] or final["collision"] < control["collision"]
-        checks.append((f"{final_run[0]} better than control", better,
-                       f"success {final['success']:.2f} vs {control['success']:.2f}, "
-                       f"collision {final['collision']:.2f} vs {control['collision']:.2f}"))
+    better = final["success"] > control["success"] or final["collision"] < control["collision"]
+    checks = [(f"{final_run}: success >= 0.70", final["success"] >= 0.7, f"{final['success']:.2f}"),
+              (f"{final_run}: collision <= straight / 2 = {limit:.2f}", final["collision"] <= limit,
+               f"{final['collision']:.2f}"),
+              (f"{final_run} better than control", better,
+               f"success {final['success']:.2f} vs {control['success']:.2f}, "
+               f"collision {final['collision']:.2f} vs {control['collision']:.2f}")]
     scores = demo / "spatial" / "scores.json"
     if scores.exists():
         overall = float(json.loads(scores.read_text(encoding="utf-8"))["overall"])
