@@ -12,7 +12,13 @@ Every iteration i = 1..N:
 4. **Retrain**, continuing from the current model with its own training options, for EPOCHS
    passes over the aggregated data, at LR_SCALE times the starting model's peak learning rate
    (OUT/iterI/model/).
-5. **Evaluate** it in closed loop on held-out seeds (OUT/iterI/eval/).
+5. **Evaluate** it in closed loop on held-out seeds (OUT/iterI/eval/), and, with
+   VALIDATION_EPISODES > 0, on validation seeds of their own (OUT/iterI/validation/).
+
+The final model is the one (the starting model included) with the most successes on the
+validation seeds, then the fewest collisions, then the latest: a retraining that made the model
+worse (too cautious, say) is not the one handed on. The held-out seeds never choose anything;
+they only measure. Without validation the final model is the last iteration's.
 
 Beside the iterations, the same number of optimizer steps is spent on more epochs of the starting
 dataset alone (OUT/control/), evaluated on the same seeds: the comparison DAgger has to win. Every
@@ -65,6 +71,10 @@ class DaggerPlan:
     lr_scale: float = 0.25
     eval_episodes: int = 3      # held-out seeds per scene
     eval_seed: int = 1000       # the first held-out seed
+    # validation seeds per scene (0: none, the final model is the last iteration's); they choose the
+    # final model, so they are never the held-out seeds that measure it
+    validation_episodes: int = 0
+    validation_seed: int = 2000
     seed: int = 0
     workers: int = 1
     time_limit: float | None = None
@@ -79,6 +89,14 @@ class DaggerPlan:
             raise ValueError("iterations, episodes, every, eval_episodes, workers and batch must be >= 1")
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"beta must be in [0, 1], got {self.beta}")
+        if self.validation_episodes < 0:
+            raise ValueError(f"validation_episodes must be >= 0, got {self.validation_episodes}")
+        held_out = range(self.eval_seed, self.eval_seed + self.eval_episodes)
+        validation = range(self.validation_seed, self.validation_seed + self.validation_episodes)
+        if validation and (validation.start < held_out.stop and held_out.start < validation.stop):
+            raise ValueError(f"validation seeds {validation.start}..{validation.stop - 1} overlap the held-out seeds "
+                             f"{held_out.start}..{held_out.stop - 1}: the seeds that choose the final model must "
+                             "not be those that measure it")
         if not self.epochs > 0:
             raise ValueError(f"epochs must be > 0, got {self.epochs}")
         if not 0 < self.lr_scale <= 1:
@@ -93,6 +111,11 @@ class DaggerPlan:
 
     def beta_at(self, iteration: int) -> float:
         return self.beta * 0.5 ** (iteration - 1)
+
+    def stage_count(self) -> int:
+        """Progress stages of run_dagger: the start's evaluation, visit + retrain + evaluation per
+        iteration, the control arm, and each model's validation."""
+        return 1 + 3 * self.iterations + 1 + (self.iterations + 1 if self.validation_episodes else 0)
 
 
 @dataclass(frozen=True)
@@ -242,6 +265,30 @@ def evaluate_model(plan: DaggerPlan, model: Path, folder: Path) -> dict[str, Any
     return metrics
 
 
+def validate_model(plan: DaggerPlan, model: Path, folder: Path) -> dict[str, float | None]:
+    """The model alone on the validation seeds, pooled (what chooses the final model)."""
+    from eval.runner import evaluate
+
+    metrics = evaluate([f"vlm:{model}"], list(plan.scenes), plan.validation_episodes, plan.validation_seed, folder,
+                       workers=plan.workers, time_limit=plan.time_limit, batch=plan.batch, backend=plan.backend,
+                       address=plan.address)
+    return pooled_metrics(metrics)
+
+
+def select_final(rows: list[dict[str, Any]]) -> str:
+    """The run of the final model: the most validation successes, then the fewest validation
+    collisions, then the latest; the last iteration when there was no validation."""
+    runs = [r for r in rows if r["run"] != "control"]
+    if any(r.get("validation") is None for r in runs):
+        return runs[-1]["run"]
+
+    def rank(index: int) -> tuple[float, float, int]:
+        v = runs[index]["validation"]
+        return (v["success"] or 0.0, -(v["collision"] or 0.0), index)
+
+    return runs[max(range(len(runs)), key=rank)]["run"]
+
+
 def _vlm_name(metrics: dict[str, Any]) -> str:
     return metrics["config"]["policy_names"][0]
 
@@ -264,8 +311,6 @@ def _steps(model: Path) -> int:
 
 def control_epochs(plan: DaggerPlan, out: Path) -> float:
     """Epochs of the starting dataset that take as many optimizer steps as all the retraining."""
-    import math
-
     from policy.tiny import read_marker
 
     steps = sum(_steps(out / f"iter{i}" / "model") for i in range(1, plan.iterations + 1))
@@ -280,24 +325,33 @@ def format_value(value: float | None) -> str:
     return "-" if value is None else f"{value:.2f}"
 
 
-def write_curve(out: Path, rows: list[dict[str, Any]], reference: dict[str, dict[str, float | None]]) -> Path:
-    """curve.md (the table) and curve.png (success, collision, minimum distance per iteration)."""
+def write_curve(out: Path, rows: list[dict[str, Any]], reference: dict[str, dict[str, float | None]],
+                final: str) -> Path:
+    """curve.md (the table) and curve.png (success, collision, minimum distance per iteration);
+    ``final``: the run handed on as the final model (select_final)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fmt = format_value
+    validation = any(r.get("validation") for r in rows)
+    how = ("the most successes on the validation seeds, then the fewest collisions there" if validation
+           else "the last iteration (no validation seeds)")
     lines = ["# DAgger learning curve", "",
              "Held-out seeds, every scene pooled. `control`: the same optimizer steps spent on more epochs of "
-             "the starting dataset.", "",
-             "| run | training steps | records | success | collision | min distance (m) |", "|---|---|---|---|---|---|"]
+             f"the starting dataset. Final model: **{final}** ({how}).", "",
+             "| run | training steps | records | success | collision | min distance (m) |"
+             + (" validation success | validation collision |" if validation else ""),
+             "|---|---|---|---|---|---|" + ("---|---|" if validation else "")]
     for row in rows:
-        lines.append(f"| {row['run']} | {row['steps']} | {row['records']} | {fmt(row['success'])} | "
-                     f"{fmt(row['collision'])} | {fmt(row['min_distance_m'])} |")
+        checked = row.get("validation") or {}
+        lines.append(f"| {row['run']}{' (final)' if row['run'] == final else ''} | {row['steps']} | {row['records']} | "
+                     f"{fmt(row['success'])} | {fmt(row['collision'])} | {fmt(row['min_distance_m'])} |"
+                     + (f" {fmt(checked.get('success'))} | {fmt(checked.get('collision'))} |" if validation else ""))
     for name, values in reference.items():
         lines.append(f"| {name} (reference) | - | - | {fmt(values['success'])} | {fmt(values['collision'])} | "
-                     f"{fmt(values['min_distance_m'])} |")
+                     f"{fmt(values['min_distance_m'])} |" + (" - | - |" if validation else ""))
     (out / "curve.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
     iters = [r for r in rows if r["run"] != "control"]
@@ -307,6 +361,9 @@ def write_curve(out: Path, rows: list[dict[str, Any]], reference: dict[str, dict
         xs = list(range(len(iters)))
         ys = [np.nan if r[name] is None else r[name] for r in iters]
         ax.plot(xs, ys, "o-", color="tab:blue", label="VLM (DAgger)")
+        chosen = next(k for k, r in enumerate(iters) if r["run"] == final)
+        if ys[chosen] == ys[chosen]:   # not NaN
+            ax.plot([chosen], [ys[chosen]], "*", ms=14, color="tab:orange", label="final model")
         if control is not None and control[name] is not None:
             ax.plot([xs[-1]], [control[name]], "s", color="tab:purple", label="VLM (more epochs)")
         for (ref, values), colour in zip(reference.items(), ("tab:green", "tab:red")):
@@ -340,13 +397,20 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
     load_dataset(plan.data)          # a bad dataset fails here too
     out.mkdir(parents=True, exist_ok=True)
     _check_plan(out, plan)
-    stages = stages or Stages(1 + 3 * plan.iterations + 1)
+    stages = stages or Stages(plan.stage_count())
 
     start = Path(plan.model)
     first = stages.run("evaluating the starting model beside the oracle and straight",
                        lambda: evaluate_model(plan, start, out / "iter0" / "eval"))
+
+    def validated(model: Path, folder: Path, name: str) -> dict[str, float | None] | None:
+        if not plan.validation_episodes:
+            return None
+        return stages.run(f"{name}: validation seeds (they choose the final model)",
+                          lambda: validate_model(plan, model, folder / "validation"))
+
     rows = [{"run": "iter0", "steps": _steps(start), "records": read_marker(start)["counts"]["used"],
-             **pooled_metrics(first, _vlm_name(first))}]
+             **pooled_metrics(first, _vlm_name(first)), "validation": validated(start, out / "iter0", "start")}]
     model = start
     # every retraining (and the control arm) peaks at the same rate: a share of the starting model's
     lr = plan.lr_scale * float(read_marker(start)["options"]["lr"])
@@ -361,7 +425,8 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
         metrics = stages.run(f"iteration {i}: closed-loop evaluation", lambda: evaluate_model(plan, model,
                                                                                               folder / "eval"))
         rows.append({"run": f"iter{i}", "steps": rows[-1]["steps"] + int(marker["steps"]),
-                     "records": marker["counts"]["used"], **pooled_metrics(metrics, _vlm_name(metrics))})
+                     "records": marker["counts"]["used"], **pooled_metrics(metrics, _vlm_name(metrics)),
+                     "validation": validated(model, folder, f"iteration {i}")})
     epochs = control_epochs(plan, out)
     control_model = out / "control" / "model"
 
@@ -378,11 +443,13 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
     rows.append({"run": "control", "steps": rows[0]["steps"] + _steps(control_model),
                  "records": read_marker(control_model)["counts"]["used"], **pooled_metrics(control, _vlm_name(control))})
     refs = {name: pooled_metrics(first, name) for name in BASELINES}
-    write_json(out / "curve.json", {"rows": rows, "reference": refs})
-    plot = write_curve(out, rows, refs)
+    final = select_final(rows)
+    final_model = start if final == "iter0" else out / final / "model"
+    write_json(out / "curve.json", {"rows": rows, "reference": refs, "final": final, "final_model": str(final_model)})
+    plot = write_curve(out, rows, refs, final)
     print((out / "curve.md").read_text(encoding="utf-8"))
     print(f"learning curve: {out / 'curve.md'}, {plot}")
-    return {"rows": rows, "reference": refs}
+    return {"rows": rows, "reference": refs, "final": final, "final_model": final_model}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -407,6 +474,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="held-out seeds per scene")
     p.add_argument("--eval-seed", type=non_negative_int, default=DaggerPlan.eval_seed,
                    help="first held-out seed (episode k uses it + k)")
+    p.add_argument("--validation-episodes", type=non_negative_int, default=DaggerPlan.validation_episodes,
+                   help="validation seeds per scene: every model (the starting one included) drives them and the "
+                        "best is the final model (default 0: the last iteration's)")
+    p.add_argument("--validation-seed", type=non_negative_int, default=DaggerPlan.validation_seed,
+                   help=f"first validation seed (default {DaggerPlan.validation_seed}; must not overlap the "
+                        "held-out seeds)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the visited episodes and the mixing")
     p.add_argument("--workers", type=positive_int, default=1, help="worker processes (results do not depend on it)")
     p.add_argument("--batch", type=positive_int, default=DaggerPlan.batch,
@@ -420,7 +493,8 @@ def main(args: argparse.Namespace) -> int:
     plan = DaggerPlan(model=args.model, data=args.data, out=args.out, scenes=tuple(args.scenes),
                       iterations=args.iterations, episodes=args.episodes, beta=args.beta, every=args.every,
                       epochs=args.epochs, lr_scale=args.lr_scale, eval_episodes=args.eval_episodes,
-                      eval_seed=args.eval_seed,
+                      eval_seed=args.eval_seed, validation_episodes=args.validation_episodes,
+                      validation_seed=args.validation_seed,
                       seed=args.seed, workers=args.workers, time_limit=args.time_limit, batch=args.batch,
                       backend=args.backend, address=args.address)
     run_dagger(plan)   # bad input ends in apps.cli with its message (exit 2)

@@ -52,6 +52,7 @@ class DemoPlan:
     dagger_episodes: int = 3          # visited episodes per scene and iteration
     dagger_epochs: float = 1.0        # retraining passes over the aggregated data
     eval_seed: int = 1000             # held-out seeds: never used by generate or the visits
+    validation_episodes: int = 0      # per scene, on seeds of their own: they choose the final model (apps.dagger)
     seed: int = 0
 
 
@@ -64,10 +65,10 @@ FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walkin
                              "dense_crowd"),
                 data_episodes=8, label_every=2, test_fraction=0.1, epochs=None, bench_records=None,
                 eval_scenes=("crossing", "overtaking", "frontal_approach"), eval_episodes=3, time_limit=None,
-                data_noise=0.3, dagger_iterations=3, dagger_episodes=6, dagger_epochs=0.5)
+                data_noise=0.3, dagger_iterations=3, dagger_episodes=6, dagger_epochs=0.5, validation_episodes=3)
 QUICK = DemoPlan(data_scenes=("crossing", "frontal_approach"), data_episodes=1, label_every=10, test_fraction=0.5,
                  epochs=1.0, bench_records=4, eval_scenes=("frontal_approach",), eval_episodes=1, time_limit=4.0,
-                 downsample_empty=1, dagger_episodes=1, dagger_epochs=0.5)
+                 downsample_empty=1, dagger_episodes=1, dagger_epochs=0.5, validation_episodes=1)
 
 
 class Stages:
@@ -147,16 +148,24 @@ def bench_model(out: Path, model: Path, data: Path, plan: DemoPlan) -> dict[str,
     return result
 
 
-def run_aggregation(out: Path, model: Path, data: Path, plan: DemoPlan, workers: int, stages: Stages) -> Path:
-    """DAgger (apps.dagger) from the trained model; returns the final model's folder."""
-    from apps.dagger import DaggerPlan, run_dagger
+def dagger_plan(out: Path, model: Path, data: Path, plan: DemoPlan, workers: int):
+    """The DAgger stage's plan (apps.dagger) from the trained model."""
+    from apps.dagger import DaggerPlan
 
-    dagger = DaggerPlan(model=str(model), data=str(data), out=str(out / "dagger"), scenes=plan.eval_scenes,
-                        iterations=plan.dagger_iterations, episodes=plan.dagger_episodes, epochs=plan.dagger_epochs,
-                        eval_episodes=plan.eval_episodes, eval_seed=plan.eval_seed, seed=plan.seed,
-                        workers=workers, time_limit=plan.time_limit)
-    run_dagger(dagger, stages)
-    return out / "dagger" / f"iter{plan.dagger_iterations}" / "model"
+    return DaggerPlan(model=str(model), data=str(data), out=str(out / "dagger"), scenes=plan.eval_scenes,
+                      iterations=plan.dagger_iterations, episodes=plan.dagger_episodes, epochs=plan.dagger_epochs,
+                      eval_episodes=plan.eval_episodes, eval_seed=plan.eval_seed,
+                      validation_episodes=plan.validation_episodes, seed=plan.seed, workers=workers,
+                      time_limit=plan.time_limit)
+
+
+def run_aggregation(dagger: Any, stages: Stages) -> tuple[str, Path]:
+    """DAgger from the trained model; returns the final run's name and model folder (chosen on the
+    validation seeds)."""
+    from apps.dagger import run_dagger
+
+    result = run_dagger(dagger, stages)
+    return result["final"], Path(result["final_model"])
 
 
 def record_one(out: Path, model: Path, plan: DemoPlan) -> Path:
@@ -196,12 +205,16 @@ def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, Any], pl
     names = {"iter0": "VLM as trained", "control": "VLM, same steps as more epochs (control)"}
     for row in curve["rows"]:
         name = names.get(row["run"], f"VLM after DAgger iteration {row['run'][4:]}")
+        name += " **(final model)**" if row["run"] == curve["final"] else ""
         lines.append(f"| {name} | {row['steps']} | {fmt(row['success'])} | {fmt(row['collision'])} | "
                      f"{fmt(row['min_distance_m'])} |")
     for name, ref in curve["reference"].items():
         lines.append(f"| {name} | - | {fmt(ref['success'])} | {fmt(ref['collision'])} | "
                      f"{fmt(ref['min_distance_m'])} |")
-    lines += ["", f"With {plan.eval_episodes} seeds per scene one episode moves a rate by "
+    lines += ["", "The final model is the run with the most successes on validation seeds of their own "
+              f"({plan.validation_episodes} per scene; `dagger/curve.md`), never chosen on the held-out seeds."
+              if plan.validation_episodes else "The final model is the last DAgger iteration's.",
+              "", f"With {plan.eval_episodes} seeds per scene one episode moves a rate by "
               f"{1 / (plan.eval_episodes * len(plan.eval_scenes)):.2f}; the same models on 10 seeds per scene: "
               f"`python bench/bench_closed_loop.py --demo {out}`.",
               "", "![learning curve](dagger/curve.png)", "", "Files:", "",
@@ -220,15 +233,17 @@ def run_demo(out: str | Path = "runs/demo", quick: bool = False, workers: int = 
     if seed is not None:
         plan = dataclasses.replace(plan, seed=seed)
     _check_plan(out, plan)
-    stages = Stages(3 + 1 + 3 * plan.dagger_iterations + 1 + 1)
+    data_dir, model_dir = out / "data", out / "model"
+    dagger_stage = dagger_plan(out, model_dir, data_dir, plan, workers)
+    stages = Stages(3 + dagger_stage.stage_count() + 1)
     data = stages.run("generating the spatial VQA dataset", lambda: make_dataset(out, plan, workers))
     model = stages.run("training the tiny VLM", lambda: train_model(out, data, plan, retrain))
     spatial = stages.run("spatial benchmark (keyword score)", lambda: bench_model(out, model, data, plan))
-    final = run_aggregation(out, model, data, plan, workers, stages)
+    final_run, final = run_aggregation(dagger_stage, stages)
     recording = stages.run("recording one episode of the final model for Rerun",
                            lambda: record_one(out, final, plan))
     dagger = out / "dagger"
-    last_eval = dagger / f"iter{plan.dagger_iterations}" / "eval"
+    last_eval = dagger / final_run / "eval"
     paths = {"dataset": data, "model": model, "final model": final, "spatial scores": out / "spatial" / "scores.json",
              "evaluation": last_eval / "metrics.json", "report": last_eval / "report.md",
              "learning curve": dagger / "curve.md", "recording": recording}

@@ -6,7 +6,8 @@ after every DAgger iteration, the control arm (the same optimizer steps as more 
 first data), each in its own evaluation, and the oracle and the straight baseline once on the same
 seeds, and prints the table and each target with the measured value:
 
-- the final model's success >= 0.7;
+- the final model's success >= 0.7 (the run the demo chose on its validation seeds, which never
+  overlap these);
 - its collision rate <= half of straight's;
 - the final model better than the control (more successes or fewer collisions);
 - the spatial keyword score on the held-out split >= 0.7 (the demo's spatial/scores.json).
@@ -28,21 +29,24 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def models_of(demo: Path) -> list[tuple[str, Path]]:
+def models_of(demo: Path) -> tuple[list[tuple[str, Path]], str, dict]:
     """(run name, model folder) of a demo folder or of a DAgger folder, from its plan file: the
-    start, every iteration's model and the control arm (apps/dagger.py's layout)."""
+    start, every iteration's model and the control arm (apps/dagger.py's layout); the name of the
+    final model's run (curve.json: chosen on the validation seeds, else the last iteration); the plan."""
     dagger = demo / "dagger" if (demo / "dagger").is_dir() else demo
-    plan_file = dagger / "dagger-plan.json"
-    if not plan_file.exists():
-        raise SystemExit(f"--demo {demo}: no DAgger run in it (no {plan_file})")
+    plan_file, curve_file = dagger / "dagger-plan.json", dagger / "curve.json"
+    if not plan_file.exists() or not curve_file.exists():
+        raise SystemExit(f"--demo {demo}: no finished DAgger run in it (no {plan_file} or {curve_file})")
     plan = json.loads(plan_file.read_text(encoding="utf-8"))
+    names = {"iter0": "as trained", **{f"iter{i}": f"DAgger {i}" for i in range(1, plan["iterations"] + 1)}}
     found = [("as trained", Path(plan["model"]))]
     found += [(f"DAgger {i}", dagger / f"iter{i}" / "model") for i in range(1, plan["iterations"] + 1)]
     found.append(("control", dagger / "control" / "model"))
     missing = [str(path) for _, path in found if not (path / "autospatial_model.json").exists()]
     if missing:
         raise SystemExit(f"--demo {demo}: unfinished models: {', '.join(missing)}")
-    return found
+    final = json.loads(curve_file.read_text(encoding="utf-8")).get("final", f"iter{plan['iterations']}")
+    return found, names[final], plan
 
 
 def main() -> int:
@@ -65,7 +69,11 @@ def main() -> int:
     from policy.tiny import read_marker
 
     demo = Path(args.demo)
-    models = models_of(demo)
+    models, final_run, plan = models_of(demo)
+    chose = range(plan.get("validation_seed", 0), plan.get("validation_seed", 0) + plan.get("validation_episodes", 0))
+    if chose and chose.start < args.seed + args.episodes and args.seed < chose.stop:
+        raise SystemExit(f"--seed {args.seed} --episodes {args.episodes}: these seeds overlap the validation seeds "
+                         f"{chose.start}..{chose.stop - 1} that chose the final model")
     scenes = args.scenes
     root = Path(args.out) if args.out else demo / "held-out"
 
@@ -91,7 +99,8 @@ def main() -> int:
     for name, row in zip(BASELINES, (oracle, straight)):
         print(f"| {name} | - | {fmt(row['success'])} | {fmt(row['collision'])} | {fmt(row['min_distance_m'])} |")
 
-    final_run = models[-2][0]            # the last iteration (the control arm comes after it)
+    print(f"\nfinal model: {final_run} (the demo's choice on its validation seeds)" if chose
+          else f"\nfinal model: {final_run} (the last iteration)")
     final, control = table[final_run], table["control"]
     limit = straight["collision"] / 2
     better = final["success"] > control["success"] or final["collision"] < control["collision"]

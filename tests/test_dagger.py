@@ -108,6 +108,36 @@ def test_plan_rejects_bad_values():
         DaggerPlan(model="m", data="d", out="o", batch=0)
     assert DaggerPlan(model="m", data="d", out="o", beta=0.5).beta_at(3) == 0.125
     json.dumps(DaggerPlan(model="m", data="d", out="o").__dict__)
+    # the seeds that choose the final model never measure it
+    with pytest.raises(ValueError, match="overlap the held-out seeds 1000..1002"):
+        DaggerPlan(model="m", data="d", out="o", eval_seed=1000, eval_episodes=3, validation_episodes=2,
+                   validation_seed=1002)
+    with pytest.raises(ValueError, match="validation_episodes"):
+        DaggerPlan(model="m", data="d", out="o", validation_episodes=-1)
+    DaggerPlan(model="m", data="d", out="o", eval_seed=1000, eval_episodes=3, validation_episodes=2,
+               validation_seed=1003)
+    assert DaggerPlan(model="m", data="d", out="o", iterations=2).stage_count() == 1 + 6 + 1
+    assert DaggerPlan(model="m", data="d", out="o", iterations=2, validation_episodes=1).stage_count() == 1 + 6 + 1 + 3
+
+
+def row(run, success, collision, validated=True):
+    checked = {"success": success, "collision": collision} if validated else None
+    return {"run": run, "success": 0.0, "collision": 0.0, "validation": checked}
+
+
+def test_the_final_model_is_chosen_on_the_validation_seeds_never_the_held_out_ones():
+    from apps.dagger import select_final
+
+    # the held-out columns (all 0 here) play no part; the control arm is never a candidate
+    rows = [row("iter0", 0.4, 0.3), row("iter1", 0.7, 0.2), row("iter2", 0.5, 0.1), row("control", 0.9, 0.0)]
+    assert select_final(rows) == "iter1"
+    # equal successes: the fewer collisions; then the later run
+    assert select_final([row("iter0", 0.6, 0.3), row("iter1", 0.6, 0.1), row("iter2", 0.6, 0.2)]) == "iter1"
+    assert select_final([row("iter0", 0.6, 0.1), row("iter1", 0.6, 0.1)]) == "iter1"
+    # a retraining that made it worse leaves the starting model final
+    assert select_final([row("iter0", 0.8, 0.1), row("iter1", 0.5, 0.1)]) == "iter0"
+    # no validation: the last iteration
+    assert select_final([row("iter0", 0, 0, False), row("iter1", 0, 0, False), row("control", 0, 0, False)]) == "iter1"
 
 
 class Stops(Policy):

@@ -14,7 +14,7 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     out = tmp_path / "demo"
     paths = run_demo(out, quick=True, workers=1)
     printed = capsys.readouterr().out
-    assert "[9/9] recording one episode of the final model" in printed and "replay with:    autospatial-sim replay" in printed
+    assert "[11/11] recording one episode of the final model" in printed and "replay with:    autospatial-sim replay" in printed
 
     manifest = json.loads((paths["dataset"] / "manifest.json").read_text())
     assert manifest["counts"]["records"] > 0 and set(manifest["counts"]["split"]) == {"train", "test"}
@@ -28,15 +28,24 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
                                  split="test", skip_missing=True)
     assert rescored["overall"] == scores["overall"] and rescored["items"] == scores["items"]
 
-    final_eval = out / "dagger" / "iter1" / "eval"
+    # every model drove the validation seeds; the best of them is the final model
+    curve = json.loads((out / "dagger" / "curve.json").read_text())
+    assert all(r["validation"]["episodes"] == QUICK.validation_episodes for r in curve["rows"][:2])
+    validation = load_metrics(out / "dagger" / "iter0" / "validation")
+    assert {r["seed"] for r in validation["episodes"]} == {2000} and validation["config"]["policy_names"] == ["vlm-model"]
+    from apps.dagger import select_final
+
+    assert curve["final"] == select_final(curve["rows"])
+    assert paths["final model"] == (paths["model"] if curve["final"] == "iter0" else out / "dagger" / "iter1" / "model")
+    final_eval = out / "dagger" / curve["final"] / "eval"
     data = load_metrics(final_eval)
     assert [g["policy"] for g in data["aggregate"]] == ["vlm-model", "oracle", "straight"]
     vlm = [r for r in data["episodes"] if r["policy"] == "vlm-model"]
     assert vlm and all(r["metrics"]["decisions"] > 0 for r in vlm)
     assert (final_eval / "report.md").exists() and "DAgger iteration 1" in paths["summary"].read_text()
+    assert "(final model)" in paths["summary"].read_text() and "(final)" in (out / "dagger" / "curve.md").read_text()
     assert f"bench/bench_closed_loop.py --demo {out}" in paths["summary"].read_text()
     # DAgger: the model's own states, labelled by the oracle, joined the data it retrains on
-    curve = json.loads((out / "dagger" / "curve.json").read_text())
     assert [r["run"] for r in curve["rows"]] == ["iter0", "iter1", "control"]
     assert curve["rows"][1]["steps"] > curve["rows"][0]["steps"]
     assert (out / "dagger" / "curve.png").stat().st_size > 0
