@@ -72,8 +72,10 @@ class DaggerPlan:
     eval_episodes: int = 3      # held-out seeds per scene
     eval_seed: int = 1000       # the first held-out seed
     # validation seeds per scene (0: none, the final model is the last iteration's); they choose the
-    # final model, so they are never the held-out seeds that measure it
-    validation_episodes: int = 0
+    # final model, so they are never the held-out seeds that measure it. In the demo (seed 0 on
+    # 2026-12-22) iterations 1 and 3 reached the goal in 1 of 9 held-out episodes where the start
+    # reached 5: the last iteration is not always the one to hand on.
+    validation_episodes: int = 3
     validation_seed: int = 2000
     seed: int = 0
     workers: int = 1
@@ -476,7 +478,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="first held-out seed (episode k uses it + k)")
     p.add_argument("--validation-episodes", type=non_negative_int, default=DaggerPlan.validation_episodes,
                    help="validation seeds per scene: every model (the starting one included) drives them and the "
-                        "best is the final model (default 0: the last iteration's)")
+                        f"best is the final model (default {DaggerPlan.validation_episodes}; 0: the last iteration's)")
     p.add_argument("--validation-seed", type=non_negative_int, default=DaggerPlan.validation_seed,
                    help=f"first validation seed (default {DaggerPlan.validation_seed}; must not overlap the "
                         "held-out seeds)")

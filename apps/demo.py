@@ -1,5 +1,5 @@
-"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (about 14
-minutes on 2 cores; --quick is the CI size).
+"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (15-19 minutes
+on 2 cores, by the machine; --quick is the CI size).
 
     OUT/data/            a small simulated spatial VQA dataset (the oracle driving with DART noise),
                          split train/test by episode
@@ -7,7 +7,8 @@ minutes on 2 cores; --quick is the CI size).
     OUT/spatial/         its answers to the test records and their keyword scores
     OUT/dagger/          closed-loop data aggregation (`autospatial-sim dagger`): the model drives,
                          the oracle labels its states, retrain, evaluate on held-out seeds beside the
-                         oracle and straight; the control arm; curve.md / curve.png
+                         oracle and straight; every model on validation seeds, which choose the
+                         final model; the control arm; curve.md / curve.png
     OUT/recordings/      one episode of the final model for Rerun
     OUT/demo.md          where everything is, with the headline numbers
 
@@ -23,14 +24,17 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from autospatial_common.files import write_json
+
+if TYPE_CHECKING:
+    from apps.dagger import DaggerPlan
 
 
 @dataclass(frozen=True)
 class DemoPlan:
-    """Sizes of every stage (the full demo: about 14 minutes on 2 cores, 4 of them the first
+    """Sizes of every stage (the full demo: 15-19 minutes on 2 cores, about 5 of them the first
     training and 3 the control arm; README)."""
 
     data_scenes: tuple[str, ...]
@@ -148,7 +152,7 @@ def bench_model(out: Path, model: Path, data: Path, plan: DemoPlan) -> dict[str,
     return result
 
 
-def dagger_plan(out: Path, model: Path, data: Path, plan: DemoPlan, workers: int):
+def dagger_plan(out: Path, model: Path, data: Path, plan: DemoPlan, workers: int) -> "DaggerPlan":
     """The DAgger stage's plan (apps.dagger) from the trained model."""
     from apps.dagger import DaggerPlan
 
@@ -159,7 +163,7 @@ def dagger_plan(out: Path, model: Path, data: Path, plan: DemoPlan, workers: int
                       time_limit=plan.time_limit)
 
 
-def run_aggregation(dagger: Any, stages: Stages) -> tuple[str, Path]:
+def run_aggregation(dagger: "DaggerPlan", stages: Stages) -> tuple[str, Path]:
     """DAgger from the trained model; returns the final run's name and model folder (chosen on the
     validation seeds)."""
     from apps.dagger import run_dagger

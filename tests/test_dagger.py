@@ -116,7 +116,7 @@ def test_plan_rejects_bad_values():
         DaggerPlan(model="m", data="d", out="o", validation_episodes=-1)
     DaggerPlan(model="m", data="d", out="o", eval_seed=1000, eval_episodes=3, validation_episodes=2,
                validation_seed=1003)
-    assert DaggerPlan(model="m", data="d", out="o", iterations=2).stage_count() == 1 + 6 + 1
+    assert DaggerPlan(model="m", data="d", out="o", iterations=2, validation_episodes=0).stage_count() == 1 + 6 + 1
     assert DaggerPlan(model="m", data="d", out="o", iterations=2, validation_episodes=1).stage_count() == 1 + 6 + 1 + 3
 
 
