@@ -60,11 +60,13 @@ class DemoPlan:
     seed: int = 0
 
 
-# the full demo (about 14 minutes on 2 cores, README); `train` runs with its defaults. Three DAgger
-# iterations of 6 visited episodes per scene at half an epoch each: on 30 held-out episodes the
-# final model reaches the goal in 0.80 and collides in 0.17 (0.60 / 0.20 and 0.60 / 0.23 with
-# seeds 1 and 2; README "Closed loop", bench/bench_closed_loop.py); two iterations of 3 episodes
-# at a full epoch added too little visited data to move it (0.53 / 0.37).
+# the full demo (15-19 minutes on 2 cores, README); `train` runs with its defaults. Three DAgger
+# iterations of 6 visited episodes per scene at half an epoch each, every model also on 3
+# validation seeds per scene, which choose the final model: on 30 held-out episodes the final
+# models of seeds 0, 1 and 2 reach the goal in 0.57, 0.73 and 0.97 and collide in 0.23, 0.17 and
+# 0.03 (controls 0.40 / 0.27, 0.57 / 0.43, 0.77 / 0.20; README "Closed loop",
+# bench/bench_closed_loop.py); two iterations of 3 episodes at a full epoch added too little
+# visited data to move it (0.53 / 0.37).
 FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walking_group", "frontal_approach",
                              "dense_crowd"),
                 data_episodes=8, label_every=2, test_fraction=0.1, epochs=None, bench_records=None,
