@@ -61,19 +61,9 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     assert steps and min(steps) == 0
 
     # teacher-forced action agreement (bench/bench_action_agreement.py) counts every test record with
-    # a round 2 once, in the group its oracle reason and action give
-    import importlib.util
-    import sys
-    from pathlib import Path
+    # a round 2 once, in the group its oracle reason and action give (the module as that test loads it)
+    from test_bench_action_agreement import bench
 
-    bench_dir = Path(__file__).resolve().parents[1] / "bench"
-    sys.path.insert(0, str(bench_dir))
-    try:
-        spec = importlib.util.spec_from_file_location("bench_action_agreement", bench_dir / "bench_action_agreement.py")
-        bench = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(bench)
-    finally:
-        sys.path.remove(str(bench_dir))
     test_labels = [r.label for r in load_dataset(paths["dataset"])[0] if r.label["split"] == "test"]
     found = bench.agreement(paths["model"], paths["dataset"])
     assert sum(n for _, n in found.values()) == len(test_labels)
