@@ -52,6 +52,11 @@ CURVE_METRICS = ("success", "collision", "min_distance_m")
 BASELINES = ("oracle", "straight")   # the reference lines of every evaluation
 
 
+def seeds_overlap(first: int, count: int, other_first: int, other_count: int) -> bool:
+    """Whether seeds first..first+count-1 and other_first..other_first+other_count-1 share one."""
+    return count > 0 and other_count > 0 and first < other_first + other_count and other_first < first + count
+
+
 @dataclass(frozen=True)
 class DaggerPlan:
     """What one DAgger run does (see the module docstring)."""
@@ -93,12 +98,10 @@ class DaggerPlan:
             raise ValueError(f"beta must be in [0, 1], got {self.beta}")
         if self.validation_episodes < 0:
             raise ValueError(f"validation_episodes must be >= 0, got {self.validation_episodes}")
-        held_out = range(self.eval_seed, self.eval_seed + self.eval_episodes)
-        validation = range(self.validation_seed, self.validation_seed + self.validation_episodes)
-        if validation and (validation.start < held_out.stop and held_out.start < validation.stop):
-            raise ValueError(f"validation seeds {validation.start}..{validation.stop - 1} overlap the held-out seeds "
-                             f"{held_out.start}..{held_out.stop - 1}: the seeds that choose the final model must "
-                             "not be those that measure it")
+        if seeds_overlap(self.validation_seed, self.validation_episodes, self.eval_seed, self.eval_episodes):
+            raise ValueError(f"validation seeds {self.validation_seed}..{self.validation_seed + self.validation_episodes - 1}"
+                             f" overlap the held-out seeds {self.eval_seed}..{self.eval_seed + self.eval_episodes - 1}: "
+                             "the seeds that choose the final model must not be those that measure it")
         if not self.epochs > 0:
             raise ValueError(f"epochs must be > 0, got {self.epochs}")
         if not 0 < self.lr_scale <= 1:
@@ -357,13 +360,13 @@ def write_curve(out: Path, rows: list[dict[str, Any]], reference: dict[str, dict
     (out / "curve.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
     iters = [r for r in rows if r["run"] != "control"]
+    chosen = next(k for k, r in enumerate(iters) if r["run"] == final)
     control = next((r for r in rows if r["run"] == "control"), None)
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
     for ax, name, title in zip(axes, CURVE_METRICS, ("success rate", "collision rate", "min distance (m)")):
         xs = list(range(len(iters)))
         ys = [np.nan if r[name] is None else r[name] for r in iters]
         ax.plot(xs, ys, "o-", color="tab:blue", label="VLM (DAgger)")
-        chosen = next(k for k, r in enumerate(iters) if r["run"] == final)
         if ys[chosen] == ys[chosen]:   # not NaN
             ax.plot([chosen], [ys[chosen]], "*", ms=14, color="tab:orange", label="final model")
         if control is not None and control[name] is not None:

@@ -62,7 +62,7 @@ def main() -> int:
     p.add_argument("--out", default=None, help="evaluation folder (default: DEMO/held-out)")
     args = p.parse_args()
 
-    from apps.dagger import BASELINES, DaggerPlan
+    from apps.dagger import BASELINES, DaggerPlan, seeds_overlap
     from apps.dagger import format_value as fmt
     from apps.dagger import pooled_metrics as pooled
     from eval.runner import evaluate
@@ -70,10 +70,10 @@ def main() -> int:
 
     demo = Path(args.demo)
     models, final_run, plan = models_of(demo)
-    chose = range(plan.get("validation_seed", 0), plan.get("validation_seed", 0) + plan.get("validation_episodes", 0))
-    if chose and chose.start < args.seed + args.episodes and args.seed < chose.stop:
+    first, validated = plan.get("validation_seed", 0), plan.get("validation_episodes", 0)
+    if seeds_overlap(first, validated, args.seed, args.episodes):
         raise SystemExit(f"--seed {args.seed} --episodes {args.episodes}: these seeds overlap the validation seeds "
-                         f"{chose.start}..{chose.stop - 1} that chose the final model")
+                         f"{first}..{first + validated - 1} that chose the final model")
     scenes = args.scenes
     root = Path(args.out) if args.out else demo / "held-out"
 
@@ -99,7 +99,7 @@ def main() -> int:
     for name, row in zip(BASELINES, (oracle, straight)):
         print(f"| {name} | - | {fmt(row['success'])} | {fmt(row['collision'])} | {fmt(row['min_distance_m'])} |")
 
-    print(f"\nfinal model: {final_run} (the demo's choice on its validation seeds)" if chose
+    print(f"\nfinal model: {final_run} (the demo's choice on its validation seeds)" if validated
           else f"\nfinal model: {final_run} (the last iteration)")
     final, control = table[final_run], table["control"]
     limit = straight["collision"] / 2
