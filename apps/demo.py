@@ -1,10 +1,11 @@
-"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (15-19 minutes
-on 2 cores, by the machine; --quick is the CI size).
+"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (about 15
+minutes on 2 cores; --quick is the CI size).
 
     OUT/data/            a small simulated spatial VQA dataset (the oracle driving with DART noise),
                          split train/test by episode
     OUT/model/           the tiny VLM trained on it with `train`'s defaults (reused when already trained)
     OUT/spatial/         its answers to the test records and their keyword scores
+    OUT/spatial-final/   the same for the final model (does the driving data keep the spatial answers?)
     OUT/dagger/          closed-loop data aggregation (`autospatial-sim dagger`): the model drives,
                          the oracle labels its states, retrain, evaluate on held-out seeds beside the
                          oracle and straight; every model on validation seeds, which choose the
@@ -34,8 +35,8 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class DemoPlan:
-    """Sizes of every stage (the full demo: 15-19 minutes on 2 cores, about 5 of them the first
-    training and 3 the control arm; README)."""
+    """Sizes of every stage (the full demo: about 15 minutes on 2 cores, 3 of them the first
+    training and 2 the control arm; README)."""
 
     data_scenes: tuple[str, ...]
     data_episodes: int
@@ -60,15 +61,16 @@ class DemoPlan:
     seed: int = 0
 
 
-# the full demo (15-19 minutes on 2 cores, README); `train` runs with its defaults. Three DAgger
+# the full demo (about 15 minutes on 2 cores, README); `train` runs with its defaults. Three DAgger
 # iterations of 6 visited episodes per scene at half an epoch each, every model also on 3
-# validation seeds per scene, which choose the final model: on 30 held-out episodes the final
-# models of seeds 0, 1 and 2 reach the goal in 0.57, 0.73 and 0.97 and collide in 0.23, 0.17 and
-# 0.03 (controls 0.40 / 0.27, 0.57 / 0.43, 0.77 / 0.20; README "Closed loop",
-# bench/bench_closed_loop.py); two iterations of 3 episodes at a full epoch added too little
-# visited data to move it (0.53 / 0.37).
-FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walking_group", "frontal_approach",
-                             "dense_crowd"),
+# validation seeds per scene, which choose the final model (README "Closed loop" and
+# bench/bench_closed_loop.py: the final models of seeds 0, 1 and 2 on 30 held-out episodes).
+# Five data scenes: dense_crowd is left out. Its up to eight boxes a frame held 55% of the test
+# split's pedestrians and a third of the training time (283 s with it, 183 s without), for
+# closed-loop scenes with one to three pedestrians; with it the demo took 18-19 minutes here and
+# scored the same spatially (0.612 with it, 0.606 without, seed 0). Two iterations of 3 episodes
+# at a full epoch added too little visited data to move the closed loop (0.53 / 0.37).
+FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walking_group", "frontal_approach"),
                 data_episodes=8, label_every=2, test_fraction=0.1, epochs=None, bench_records=None,
                 eval_scenes=("crossing", "overtaking", "frontal_approach"), eval_episodes=3, time_limit=None,
                 data_noise=0.3, dagger_iterations=3, dagger_episodes=6, dagger_epochs=0.5, validation_episodes=3)
@@ -142,11 +144,11 @@ def train_model(out: Path, data: Path, plan: DemoPlan, retrain: bool) -> Path:
     return model
 
 
-def bench_model(out: Path, model: Path, data: Path, plan: DemoPlan) -> dict[str, Any]:
-    """Answer the test records (the first ``plan.bench_records``, or all) with the model and score them."""
+def bench_model(folder: Path, model: Path, data: Path, plan: DemoPlan) -> dict[str, Any]:
+    """Answer the test records (the first ``plan.bench_records``, or all) with the model and score
+    them; answers and scores go to ``folder``."""
     from eval.spatial import answer_with_model, format_scores, score_predictions
 
-    folder = out / "spatial"
     answers = answer_with_model(model, data, "test", plan.bench_records, save_to=folder / "predictions.jsonl")
     result = score_predictions(data / "labels.jsonl", answers, split="test", skip_missing=True)
     write_json(folder / "scores.json", result)
@@ -197,14 +199,15 @@ def record_one(out: Path, model: Path, plan: DemoPlan) -> Path:
     return path
 
 
-def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, Any], plan: DemoPlan) -> Path:
+def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, dict[str, Any]], plan: DemoPlan) -> Path:
+    """demo.md; ``spatial``: the keyword scores by model (the one as trained, the final one)."""
     from apps.dagger import format_value as fmt
 
     curve = json.loads((out / "dagger" / "curve.json").read_text(encoding="utf-8"))
-    lines = ["# AutoSpatial-Sim demo", "",
-             f"Spatial benchmark (tiny VLM, {spatial['records']} test records): overall "
-             f"{spatial['overall']:.3f}, direction {spatial['direction']:.3f}, zone {spatial['zone']:.3f}, "
-             f"distance {spatial['distance']:.3f}.", "",
+    records = next(iter(spatial.values()))["records"]
+    lines = ["# AutoSpatial-Sim demo", "", f"Spatial benchmark (tiny VLM, {records} test records):", "",
+             *[f"- {name}: overall {s['overall']:.3f}, direction {s['direction']:.3f}, zone {s['zone']:.3f}, "
+               f"distance {s['distance']:.3f}" for name, s in spatial.items()], "",
              f"Closed loop on held-out seeds ({plan.eval_episodes} per scene of {', '.join(plan.eval_scenes)}, "
              "all scenes pooled):", "",
              "| run | training steps | success | collision | min distance (m) |", "|---|---|---|---|---|"]
@@ -241,19 +244,22 @@ def run_demo(out: str | Path = "runs/demo", quick: bool = False, workers: int = 
     _check_plan(out, plan)
     data_dir, model_dir = out / "data", out / "model"
     dagger_stage = dagger_plan(out, model_dir, data_dir, plan, workers)
-    stages = Stages(3 + dagger_stage.stage_count() + 1)
+    stages = Stages(3 + dagger_stage.stage_count() + 2)
     data = stages.run("generating the spatial VQA dataset", lambda: make_dataset(out, plan, workers))
     model = stages.run("training the tiny VLM", lambda: train_model(out, data, plan, retrain))
-    spatial = stages.run("spatial benchmark (keyword score)", lambda: bench_model(out, model, data, plan))
+    spatial = stages.run("spatial benchmark (keyword score)", lambda: bench_model(out / "spatial", model, data, plan))
     final_run, final = run_aggregation(dagger_stage, stages)
+    final_spatial = stages.run("spatial benchmark of the final model",
+                               lambda: bench_model(out / "spatial-final", final, data, plan))
     recording = stages.run("recording one episode of the final model for Rerun",
                            lambda: record_one(out, final, plan))
     dagger = out / "dagger"
     last_eval = dagger / final_run / "eval"
     paths = {"dataset": data, "model": model, "final model": final, "spatial scores": out / "spatial" / "scores.json",
+             "final spatial scores": out / "spatial-final" / "scores.json",
              "evaluation": last_eval / "metrics.json", "report": last_eval / "report.md",
              "learning curve": dagger / "curve.md", "recording": recording}
-    summary = write_summary(out, paths, spatial, plan)
+    summary = write_summary(out, paths, {"as trained": spatial, "final model": final_spatial}, plan)
     print("\nEverything is in", out)
     for name, path in {**paths, "summary": summary}.items():
         print(f"  {name:<15} {path}")

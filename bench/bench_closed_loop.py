@@ -10,7 +10,8 @@ seeds, and prints the table and each target with the measured value:
   overlap these);
 - its collision rate <= half of straight's;
 - the final model better than the control (more successes or fewer collisions);
-- the spatial keyword score on the held-out split >= 0.7 (the demo's spatial/scores.json).
+- the spatial keyword score on the held-out split >= 0.7, of the model as trained and of the final
+  model (the demo's spatial/ and spatial-final/scores.json).
 
     python bench/bench_closed_loop.py [--demo runs/demo] [--episodes 10] [--seed 1000] [--workers 2]
 
@@ -110,10 +111,14 @@ def main() -> int:
               (f"{final_run} better than control", better,
                f"success {final['success']:.2f} vs {control['success']:.2f}, "
                f"collision {final['collision']:.2f} vs {control['collision']:.2f}")]
-    scores = demo / "spatial" / "scores.json"
-    if scores.exists():
-        overall = float(json.loads(scores.read_text(encoding="utf-8"))["overall"])
-        checks.append(("spatial keyword score >= 0.70", overall >= 0.7, f"{overall:.3f}"))
+    # the spatial answers of the model as trained, and of the final one: the target is that the
+    # driving data keeps them (older demo folders have only the first)
+    for folder, model in (("spatial", "as trained"), ("spatial-final", final_run)):
+        scores = demo / folder / "scores.json"
+        if scores.exists():
+            overall = float(json.loads(scores.read_text(encoding="utf-8"))["overall"])
+            checks.append((f"{model}: spatial keyword score on the held-out split >= 0.70", overall >= 0.7,
+                           f"{overall:.3f}"))
     print()
     for title, ok, value in checks:
         print(f"{'met   ' if ok else 'MISSED'} {title}: {value}")

@@ -60,9 +60,10 @@ class TinyConfig:
     text_intermediate: int = 384
     vocab_size: int = 2048
     # BPE merges across spaces (phrase tokens such as " the pedestrian in the"), never across a
-    # newline or punctuation: the dataset's templated sentences take 77 tokens a record instead of
-    # 225 with word tokens, which makes a training step about half as long (0.3 s vs 0.6 s). False:
-    # word-level tokens (GPT-2's pre-tokenizer), better for a very small vocabulary.
+    # newline or punctuation, nor into a phrase of the grounding vocabulary (GROUNDING_PHRASES):
+    # the dataset's templated sentences take about 80 tokens a record instead of 225 with word
+    # tokens, which makes a training step about half as long (0.3 s vs 0.6 s). False: word-level
+    # tokens (GPT-2's pre-tokenizer), better for a very small vocabulary.
     phrase_tokens: bool = True
     max_positions: int = 2048
     seed: int = 0
@@ -98,6 +99,24 @@ def default_corpus() -> list[str]:
 PHRASE_BOUNDARIES = r"[\n.,:;!?()]"
 
 
+def grounding_split() -> str:
+    """A regex matching each phrase of the grounding vocabulary (zone, distance bin, direction,
+    prediction, interaction) with its leading space: phrase tokens hold such a phrase alone.
+
+    Why: merged freely, BPE learns " The pedestrian in the red box is on the left" as one token,
+    so the model must choose a colour and a zone in one step and learns each of the 40 colour-zone
+    tokens from a fortieth of the data. Kept apart, the zone is its own choice among five tokens,
+    made after the token that names the colour, and the goal's zone in the question is the same
+    token as a pedestrian's.
+    """
+    import re
+
+    from policy.prompts import grounding_phrases
+
+    phrases = sorted(set(grounding_phrases()), key=len, reverse=True)  # "very far" before "far"
+    return r" ?\b(?:" + "|".join(re.escape(p) for p in phrases) + r")\b"
+
+
 def train_tokenizer(texts: Iterable[str], vocab_size: int = 1024, phrases: bool = False):
     """A byte-level BPE tokenizer (round-trips any text exactly) trained on ``texts``; ``phrases``:
     tokens may span several words (see ``TinyConfig.phrase_tokens``)."""
@@ -108,6 +127,7 @@ def train_tokenizer(texts: Iterable[str], vocab_size: int = 1024, phrases: bool 
     if phrases:
         backend.pre_tokenizer = pre_tokenizers.Sequence([
             pre_tokenizers.Split(Regex(PHRASE_BOUNDARIES), behavior="isolated"),
+            pre_tokenizers.Split(Regex(grounding_split()), behavior="isolated"),
             pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=False)])
     else:
         backend.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=True)

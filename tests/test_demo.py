@@ -14,7 +14,8 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     out = tmp_path / "demo"
     paths = run_demo(out, quick=True, workers=1)
     printed = capsys.readouterr().out
-    assert "[11/11] recording one episode of the final model" in printed and "replay with:    autospatial-sim replay" in printed
+    assert "[11/12] spatial benchmark of the final model" in printed
+    assert "[12/12] recording one episode of the final model" in printed and "replay with:    autospatial-sim replay" in printed
 
     manifest = json.loads((paths["dataset"] / "manifest.json").read_text())
     assert manifest["counts"]["records"] > 0 and set(manifest["counts"]["split"]) == {"train", "test"}
@@ -45,6 +46,12 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     assert (final_eval / "report.md").exists() and "DAgger iteration 1" in paths["summary"].read_text()
     assert "(final model)" in paths["summary"].read_text() and "(final)" in (out / "dagger" / "curve.md").read_text()
     assert f"bench/bench_closed_loop.py --demo {out}" in paths["summary"].read_text()
+    # the final model answered the same test records, scored as the first model's were
+    final_scores = json.loads(paths["final spatial scores"].read_text())
+    rescored = score_predictions(paths["dataset"] / "labels.jsonl", out / "spatial-final" / "predictions.jsonl",
+                                 split="test", skip_missing=True)
+    assert final_scores["records"] == QUICK.bench_records and rescored["items"] == final_scores["items"]
+    assert f"- final model: overall {final_scores['overall']:.3f}" in paths["summary"].read_text()
     # DAgger: the model's own states, labelled by the oracle, joined the data it retrains on
     assert [r["run"] for r in curve["rows"]] == ["iter0", "iter1", "control"]
     assert curve["rows"][1]["steps"] > curve["rows"][0]["steps"]

@@ -45,6 +45,25 @@ def test_phrase_tokens_span_words_but_never_a_line_break_or_punctuation():
     assert phrases.decode(phrases(sentences[0], add_special_tokens=False)["input_ids"][-1:]) == " move left at normal speed"
 
 
+def test_phrase_tokens_hold_a_grounding_phrase_alone():
+    from policy.tiny import default_corpus
+
+    zones = ("on the left", "slightly to the left", "directly in front", "slightly to the right", "on the right")
+    sentences = [f"Perception: The pedestrian in the {c} box is {zone}, at a very far distance, and moving towards "
+                 "northeast." for c in ("red", "blue", "green") for zone in zones]
+    action = "Final action: move slightly left at slow speed"
+    tok = train_tokenizer([*default_corpus(), *sentences, action], vocab_size=2048, phrases=True)
+    for text, zone in zip(sentences, zones * 3):
+        pieces = [tok.decode([i]) for i in tok(text, add_special_tokens=False)["input_ids"]]
+        # the zone, the distance bin and the direction are each a token of their own: never merged
+        # with the colour before them (" The pedestrian in the red box is on the left" as one token)
+        assert f" {zone}" in pieces and " very far" in pieces and " northeast" in pieces, pieces
+        assert any(p.startswith(" The pedestrian in the") and p.endswith("box is") for p in pieces), pieces
+    # "left" is not split out of an action phrase: the answer to parse stays one token
+    pieces = [tok.decode([i]) for i in tok(action, add_special_tokens=False)["input_ids"]]
+    assert pieces[-1] == " move slightly left at slow speed"
+
+
 def test_builds_saves_and_reloads_through_the_auto_classes_offline(tiny_dir):
     from transformers import AutoModelForImageTextToText, AutoProcessor
 
