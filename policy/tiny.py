@@ -60,7 +60,7 @@ class TinyConfig:
     text_intermediate: int = 384
     vocab_size: int = 2048
     # BPE merges across spaces (phrase tokens such as " the pedestrian in the"), never across a
-    # newline or punctuation, nor into a phrase of the grounding vocabulary (GROUNDING_PHRASES):
+    # newline or punctuation, nor into a phrase of the grounding vocabulary (grounding_split):
     # the dataset's templated sentences take about 80 tokens a record instead of 225 with word
     # tokens, which makes a training step about half as long (0.3 s vs 0.6 s). False: word-level
     # tokens (GPT-2's pre-tokenizer), better for a very small vocabulary.
