@@ -43,9 +43,9 @@ class DemoPlan:
     label_every: int
     test_fraction: float
     epochs: float | None              # None: train's default (5 for the tiny model)
-    # test records the spatial benchmark answers (None: the whole test split). The first 40 of the
-    # full demo's split came from two standing_group episodes and scored 0.738 where the whole split
-    # (224 records, 5 episodes) scores 0.583.
+    # test records the spatial benchmark answers (None: the whole test split). The first 40 of an
+    # earlier six-scene demo's split came from two standing_group episodes and scored 0.738 where
+    # its whole split (224 records) scored 0.583: a part of the split is not a measurement.
     bench_records: int | None
     eval_scenes: tuple[str, ...]      # DAgger visits and evaluates these
     eval_episodes: int                # held-out seeds per scene

@@ -13,9 +13,9 @@ oracle's, by the oracle's reason:
     python bench/bench_action_agreement.py --demo runs/demo     # the demo's models and test split
     python bench/bench_action_agreement.py --data DATA --models M1,M2
 
-Offline agreement is not closed-loop success (README "Closed loop": the demo's iterations agree
-0.56-0.63 while they reach the goal in 0.27-0.60 of held-out episodes); it shows which part of
-the decision a model gets wrong. About 10 s a model for the demo's 224 test records.
+Offline agreement is not closed-loop success (README "Closed loop": seed 0's five models agree
+0.55-0.61 while they reach the goal in 0.63-0.93 of held-out episodes); it shows which part of
+the decision a model gets wrong. About 17 s a model for the demo's 161 test records.
 """
 from __future__ import annotations
 
