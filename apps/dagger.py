@@ -15,10 +15,16 @@ Every iteration i = 1..N:
 5. **Evaluate** it in closed loop on held-out seeds (OUT/iterI/eval/), and, with
    VALIDATION_EPISODES > 0, on validation seeds of their own (OUT/iterI/validation/).
 
-The final model is the one (the starting model included) with the most successes on the
-validation seeds, then the fewest collisions, then the latest: a retraining that made the model
-worse (too cautious, say) is not the one handed on. The held-out seeds never choose anything;
-they only measure. Without validation the final model is the last iteration's.
+6. **Average** (from two iterations on): the element-wise mean of the weights of iterations
+   1..N (policy/averaging.py, a "model soup"), evaluated like them (OUT/average/).
+
+The final model (``--final``) is, by default, that average: a seed's single iterations differ by
+0.1-0.3 closed-loop success from one retraining to the next, and no affordable validation tells
+them apart (README "Closed loop"); with one iteration it is that iteration. ``--final
+validation`` hands on the model (the start, every iteration and the average) with the most
+successes on VALIDATION_EPISODES validation seeds per scene, then the fewest collisions, then the
+latest; ``--final last`` the last iteration. The held-out seeds never choose anything; they only
+measure.
 
 Beside the iterations, the same number of optimizer steps is spent on more epochs of the starting
 dataset alone (OUT/control/), evaluated on the same seeds: the comparison DAgger has to win. Every
@@ -50,6 +56,7 @@ from autospatial_common.pool import add_backend_arguments, check_address, check_
 
 CURVE_METRICS = ("success", "collision", "min_distance_m")
 BASELINES = ("oracle", "straight")   # the reference lines of every evaluation
+FINAL_RULES = ("average", "validation", "last")
 
 
 def seeds_overlap(first: int, count: int, other_first: int, other_count: int) -> bool:
@@ -76,11 +83,14 @@ class DaggerPlan:
     lr_scale: float = 0.25
     eval_episodes: int = 3      # held-out seeds per scene
     eval_seed: int = 1000       # the first held-out seed
-    # validation seeds per scene (0: none, the final model is the last iteration's); they choose the
-    # final model, so they are never the held-out seeds that measure it. In the demo (seed 0 on
-    # 2026-12-22) iterations 1 and 3 reached the goal in 1 of 9 held-out episodes where the start
-    # reached 5: the last iteration is not always the one to hand on.
-    validation_episodes: int = 3
+    # which model is handed on (FINAL_RULES, module docstring). "average": on the demo's three seeds
+    # (30 held-out episodes each, 2026-12-22) the average of iterations 1-3 reached 0.80 / 0.77 / 0.70
+    # success where the pick on 9 validation episodes reached 0.93 / 0.60 / 0.63, and the same models
+    # re-scored on 4, 5 or 6 validation seeds per scene each picked differently.
+    final: str = "average"
+    # validation seeds per scene (0: none); every model drives them, and with final "validation"
+    # they choose the final model, so they are never the held-out seeds that measure it
+    validation_episodes: int = 0
     validation_seed: int = 2000
     seed: int = 0
     workers: int = 1
@@ -98,6 +108,10 @@ class DaggerPlan:
             raise ValueError(f"beta must be in [0, 1], got {self.beta}")
         if self.validation_episodes < 0:
             raise ValueError(f"validation_episodes must be >= 0, got {self.validation_episodes}")
+        if self.final not in FINAL_RULES:
+            raise ValueError(f"final must be one of {', '.join(FINAL_RULES)}, got {self.final!r}")
+        if self.final == "validation" and not self.validation_episodes:
+            raise ValueError("final 'validation' needs validation_episodes > 0 (the seeds that choose)")
         if seeds_overlap(self.validation_seed, self.validation_episodes, self.eval_seed, self.eval_episodes):
             raise ValueError(f"validation seeds {self.validation_seed}..{self.validation_seed + self.validation_episodes - 1}"
                              f" overlap the held-out seeds {self.eval_seed}..{self.eval_seed + self.eval_episodes - 1}: "
@@ -117,10 +131,15 @@ class DaggerPlan:
     def beta_at(self, iteration: int) -> float:
         return self.beta * 0.5 ** (iteration - 1)
 
+    def averaged(self) -> bool:
+        """Whether the run averages its iterations' weights (from two iterations on)."""
+        return self.iterations >= 2
+
     def stage_count(self) -> int:
         """Progress stages of run_dagger: the start's evaluation, visit + retrain + evaluation per
-        iteration, the control arm, and each model's validation."""
-        return 1 + 3 * self.iterations + 1 + (self.iterations + 1 if self.validation_episodes else 0)
+        iteration, the average, the control arm, and each model's validation."""
+        models = 1 + self.iterations + self.averaged()
+        return 1 + 3 * self.iterations + self.averaged() + 1 + (models if self.validation_episodes else 0)
 
 
 @dataclass(frozen=True)
@@ -152,7 +171,9 @@ def visit_episode(task: VisitTask) -> tuple[list, dict[str, Any]]:
 # never depends on how many follow it (more iterations extend a run; the control arm is redone for
 # the new compute).
 NEVER_CHANGE_RESULTS = ("backend", "address", "batch")
-RESUMABLE_CHANGES = ("iterations",)
+# Neither which model is handed on nor the validation seeds change any model: a run started again
+# with others reuses every model and evaluation, and validates (or chooses) anew.
+RESUMABLE_CHANGES = ("iterations", "final", "validation_episodes", "validation_seed")
 
 
 def _check_plan(out: Path, plan: DaggerPlan) -> None:
@@ -271,7 +292,8 @@ def evaluate_model(plan: DaggerPlan, model: Path, folder: Path) -> dict[str, Any
 
 
 def validate_model(plan: DaggerPlan, model: Path, folder: Path) -> dict[str, float | None]:
-    """The model alone on the validation seeds, pooled (what chooses the final model)."""
+    """The model alone on the validation seeds, pooled (what chooses the final model with final
+    "validation")."""
     from eval.runner import evaluate
 
     metrics = evaluate([f"vlm:{model}"], list(plan.scenes), plan.validation_episodes, plan.validation_seed, folder,
@@ -280,18 +302,43 @@ def validate_model(plan: DaggerPlan, model: Path, folder: Path) -> dict[str, flo
     return pooled_metrics(metrics)
 
 
-def select_final(rows: list[dict[str, Any]]) -> str:
-    """The run of the final model: the most validation successes, then the fewest validation
-    collisions, then the latest; the last iteration when there was no validation."""
+def select_final(rows: list[dict[str, Any]], rule: str) -> str:
+    """The run of the final model by ``rule`` (FINAL_RULES): "average", the average when the run has
+    one; "validation", the most validation successes, then the fewest validation collisions, then
+    the latest (the start, every iteration and the average are candidates, never the control arm);
+    otherwise, and when a rule cannot apply, the last iteration."""
     runs = [r for r in rows if r["run"] != "control"]
-    if any(r.get("validation") is None for r in runs):
-        return runs[-1]["run"]
+    last = [r for r in runs if r["run"].startswith("iter")][-1]["run"]
+    if rule == "average":
+        return "average" if any(r["run"] == "average" for r in runs) else last
+    if rule != "validation" or any(r.get("validation") is None for r in runs):
+        return last
 
     def rank(index: int) -> tuple[float, float, int]:
         v = runs[index]["validation"]
         return (v["success"] or 0.0, -(v["collision"] or 0.0), index)
 
     return runs[max(range(len(runs)), key=rank)]["run"]
+
+
+def average_iterations(plan: DaggerPlan, out: Path) -> Path:
+    """Stage 6: OUT/average/model, the mean of iterations 1..N's weights. An average of other
+    iterations (a run extended with more) is removed with its evaluations, whose episodes would
+    otherwise be reused under the same model path."""
+    from policy.averaging import average_models
+    from policy.tiny import read_marker
+
+    folder = out / "average"
+    model = folder / "model"
+    sources = [out / f"iter{i}" / "model" for i in range(1, plan.iterations + 1)]
+    if model.exists():
+        if read_marker(model).get("averaged_from") == [str(m) for m in sources]:
+            print(f"      reusing {model}")
+            return model
+        print(f"      {model} averages other iterations; averaging iterations 1-{plan.iterations} again")
+        shutil.rmtree(folder)
+    # no training steps of its own: the curve counts the last iteration's
+    return average_models(sources, model, {"steps": 0})
 
 
 def _vlm_name(metrics: dict[str, Any]) -> str:
@@ -330,10 +377,23 @@ def format_value(value: float | None) -> str:
     return "-" if value is None else f"{value:.2f}"
 
 
+RULE_TEXT = {"average": "the average of the iterations' weights",
+             "validation": "the model with the most successes on the validation seeds, then the fewest collisions "
+                           "there",
+             "last": "the last iteration"}
+
+
+def final_reason(final: str, rule: str) -> str:
+    """Why ``final`` is the final model under ``rule``, in words (curve.md, demo.md)."""
+    if rule == "average" and final != "average":
+        return "the last iteration: one iteration, nothing to average"
+    return RULE_TEXT[rule]
+
+
 def write_curve(out: Path, rows: list[dict[str, Any]], reference: dict[str, dict[str, float | None]],
-                final: str) -> Path:
+                final: str, rule: str) -> Path:
     """curve.md (the table) and curve.png (success, collision, minimum distance per iteration);
-    ``final``: the run handed on as the final model (select_final)."""
+    ``final``: the run handed on as the final model, by ``rule`` (select_final)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -341,11 +401,11 @@ def write_curve(out: Path, rows: list[dict[str, Any]], reference: dict[str, dict
 
     fmt = format_value
     validation = any(r.get("validation") for r in rows)
-    how = ("the most successes on the validation seeds, then the fewest collisions there" if validation
-           else "the last iteration (no validation seeds)")
+    how = final_reason(final, rule)
     lines = ["# DAgger learning curve", "",
-             "Held-out seeds, every scene pooled. `control`: the same optimizer steps spent on more epochs of "
-             f"the starting dataset. Final model: **{final}** ({how}).", "",
+             "Held-out seeds, every scene pooled. `average`: the mean of the weights of iterations 1-N, no "
+             "training of its own. `control`: the same optimizer steps spent on more epochs of the starting "
+             f"dataset. Final model: **{final}** ({how}).", "",
              "| run | training steps | records | success | collision | min distance (m) |"
              + (" validation success | validation collision |" if validation else ""),
              "|---|---|---|---|---|---|" + ("---|---|" if validation else "")]
@@ -359,18 +419,23 @@ def write_curve(out: Path, rows: list[dict[str, Any]], reference: dict[str, dict
                      f"{fmt(values['min_distance_m'])} |" + (" - | - |" if validation else ""))
     (out / "curve.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
-    iters = [r for r in rows if r["run"] != "control"]
-    chosen = next(k for k, r in enumerate(iters) if r["run"] == final)
-    control = next((r for r in rows if r["run"] == "control"), None)
+    iters = [r for r in rows if r["run"].startswith("iter")]
+    # the average and the control arm took the last iteration's compute: drawn at its x
+    beside = {r["run"]: r for r in rows if not r["run"].startswith("iter")}
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
     for ax, name, title in zip(axes, CURVE_METRICS, ("success rate", "collision rate", "min distance (m)")):
         xs = list(range(len(iters)))
         ys = [np.nan if r[name] is None else r[name] for r in iters]
         ax.plot(xs, ys, "o-", color="tab:blue", label="VLM (DAgger)")
-        if ys[chosen] == ys[chosen]:   # not NaN
-            ax.plot([chosen], [ys[chosen]], "*", ms=14, color="tab:orange", label="final model")
-        if control is not None and control[name] is not None:
-            ax.plot([xs[-1]], [control[name]], "s", color="tab:purple", label="VLM (more epochs)")
+        for run, style, colour, label in (("average", "D", "tab:cyan", "VLM (average of iterations)"),
+                                          ("control", "s", "tab:purple", "VLM (more epochs)")):
+            if run in beside and beside[run][name] is not None:
+                ax.plot([xs[-1]], [beside[run][name]], style, color=colour, label=label)
+        chosen = next(((x, y) for x, y, r in zip(xs, ys, iters) if r["run"] == final), None)
+        if chosen is None and final in beside:
+            chosen = (xs[-1], np.nan if beside[final][name] is None else beside[final][name])
+        if chosen is not None and chosen[1] == chosen[1]:   # not NaN
+            ax.plot([chosen[0]], [chosen[1]], "*", ms=14, color="tab:orange", label="final model")
         for (ref, values), colour in zip(reference.items(), ("tab:green", "tab:red")):
             if values[name] is not None:
                 ax.axhline(values[name], ls="--", color=colour, label=ref)
@@ -411,8 +476,8 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
     def validated(model: Path, folder: Path, name: str) -> dict[str, float | None] | None:
         if not plan.validation_episodes:
             return None
-        return stages.run(f"{name}: validation seeds (they choose the final model)",
-                          lambda: validate_model(plan, model, folder / "validation"))
+        why = " (they choose the final model)" if plan.final == "validation" else ""
+        return stages.run(f"{name}: validation seeds{why}", lambda: validate_model(plan, model, folder / "validation"))
 
     rows = [{"run": "iter0", "steps": _steps(start), "records": read_marker(start)["counts"]["used"],
              **pooled_metrics(first, _vlm_name(first)), "validation": validated(start, out / "iter0", "start")}]
@@ -432,6 +497,18 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
         rows.append({"run": f"iter{i}", "steps": rows[-1]["steps"] + int(marker["steps"]),
                      "records": marker["counts"]["used"], **pooled_metrics(metrics, _vlm_name(metrics)),
                      "validation": validated(model, folder, f"iteration {i}")})
+    if plan.averaged():
+        averaged = out / "average" / "model"
+
+        def average() -> dict[str, Any]:
+            average_iterations(plan, out)
+            return evaluate_model(plan, averaged, out / "average" / "eval")
+
+        metrics = stages.run(f"average of iterations 1-{plan.iterations}: their weights averaged, closed-loop "
+                             "evaluation", average)
+        rows.append({"run": "average", "steps": rows[-1]["steps"], "records": rows[-1]["records"],
+                     **pooled_metrics(metrics, _vlm_name(metrics)),
+                     "validation": validated(averaged, out / "average", "average")})
     epochs = control_epochs(plan, out)
     control_model = out / "control" / "model"
 
@@ -448,10 +525,11 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
     rows.append({"run": "control", "steps": rows[0]["steps"] + _steps(control_model),
                  "records": read_marker(control_model)["counts"]["used"], **pooled_metrics(control, _vlm_name(control))})
     refs = {name: pooled_metrics(first, name) for name in BASELINES}
-    final = select_final(rows)
+    final = select_final(rows, plan.final)
     final_model = start if final == "iter0" else out / final / "model"
-    write_json(out / "curve.json", {"rows": rows, "reference": refs, "final": final, "final_model": str(final_model)})
-    plot = write_curve(out, rows, refs, final)
+    write_json(out / "curve.json", {"rows": rows, "reference": refs, "final": final, "rule": plan.final,
+                                    "final_model": str(final_model)})
+    plot = write_curve(out, rows, refs, final, plan.final)
     print((out / "curve.md").read_text(encoding="utf-8"))
     print(f"learning curve: {out / 'curve.md'}, {plot}")
     return {"rows": rows, "reference": refs, "final": final, "final_model": final_model}
@@ -479,9 +557,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="held-out seeds per scene")
     p.add_argument("--eval-seed", type=non_negative_int, default=DaggerPlan.eval_seed,
                    help="first held-out seed (episode k uses it + k)")
+    p.add_argument("--final", choices=FINAL_RULES, default=DaggerPlan.final,
+                   help="the model handed on: 'average', the mean of the iterations' weights (from two "
+                        "iterations; with one, that iteration); 'validation', the model with the most successes "
+                        "on the validation seeds (needs --validation-episodes); 'last', the last iteration "
+                        f"(default {DaggerPlan.final})")
     p.add_argument("--validation-episodes", type=non_negative_int, default=DaggerPlan.validation_episodes,
-                   help="validation seeds per scene: every model (the starting one included) drives them and the "
-                        f"best is the final model (default {DaggerPlan.validation_episodes}; 0: the last iteration's)")
+                   help="validation seeds per scene: every model (the starting one and the average included) "
+                        "drives them, and with --final validation the best is the final model "
+                        f"(default {DaggerPlan.validation_episodes}: none)")
     p.add_argument("--validation-seed", type=non_negative_int, default=DaggerPlan.validation_seed,
                    help=f"first validation seed (default {DaggerPlan.validation_seed}; must not overlap the "
                         "held-out seeds)")
@@ -498,7 +582,7 @@ def main(args: argparse.Namespace) -> int:
     plan = DaggerPlan(model=args.model, data=args.data, out=args.out, scenes=tuple(args.scenes),
                       iterations=args.iterations, episodes=args.episodes, beta=args.beta, every=args.every,
                       epochs=args.epochs, lr_scale=args.lr_scale, eval_episodes=args.eval_episodes,
-                      eval_seed=args.eval_seed, validation_episodes=args.validation_episodes,
+                      eval_seed=args.eval_seed, final=args.final, validation_episodes=args.validation_episodes,
                       validation_seed=args.validation_seed,
                       seed=args.seed, workers=args.workers, time_limit=args.time_limit, batch=args.batch,
                       backend=args.backend, address=args.address)

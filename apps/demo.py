@@ -8,7 +8,7 @@ minutes on 2 cores; --quick is the CI size).
     OUT/spatial-final/   the same for the final model (does the driving data keep the spatial answers?)
     OUT/dagger/          closed-loop data aggregation (`autospatial-sim dagger`): the model drives,
                          the oracle labels its states, retrain, evaluate on held-out seeds beside the
-                         oracle and straight; every model on validation seeds, which choose the
+                         oracle and straight; the average of the iterations' weights, which is the
                          final model; the control arm; curve.md / curve.png
     OUT/recordings/      one episode of the final model for Rerun
     OUT/demo.md          where everything is, with the headline numbers
@@ -57,14 +57,18 @@ class DemoPlan:
     dagger_episodes: int = 3          # visited episodes per scene and iteration
     dagger_epochs: float = 1.0        # retraining passes over the aggregated data
     eval_seed: int = 1000             # held-out seeds: never used by generate or the visits
-    validation_episodes: int = 0      # per scene, on seeds of their own: they choose the final model (apps.dagger)
+    # per scene, on seeds of their own: every model drives them (apps.dagger); the final model is the
+    # average of the iterations' weights either way
+    validation_episodes: int = 0
     seed: int = 0
 
 
 # the full demo (about 15 minutes on 2 cores, README); `train` runs with its defaults. Three DAgger
-# iterations of 6 visited episodes per scene at half an epoch each, every model also on 3
-# validation seeds per scene, which choose the final model (README "Closed loop" and
-# bench/bench_closed_loop.py: the final models of seeds 0, 1 and 2 on 30 held-out episodes).
+# iterations of 6 visited episodes per scene at half an epoch each; the final model is the average
+# of the three iterations' weights (apps/dagger.py; README "Closed loop" and
+# bench/bench_closed_loop.py: seeds 0, 1 and 2 on 30 held-out episodes). The pick among the models
+# on 3 validation seeds per scene, which it replaced, cost 2 minutes and handed on a model worse
+# than the average on two seeds of three.
 # Five data scenes: dense_crowd is left out. Its up to eight boxes a frame held 55% of the test
 # split's pedestrians and a third of the training time (283 s with it, 183 s without), for
 # closed-loop scenes with one to three pedestrians; with it the demo took 18-19 minutes here and
@@ -73,10 +77,11 @@ class DemoPlan:
 FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walking_group", "frontal_approach"),
                 data_episodes=8, label_every=2, test_fraction=0.1, epochs=None, bench_records=None,
                 eval_scenes=("crossing", "overtaking", "frontal_approach"), eval_episodes=3, time_limit=None,
-                data_noise=0.3, dagger_iterations=3, dagger_episodes=6, dagger_epochs=0.5, validation_episodes=3)
+                data_noise=0.3, dagger_iterations=3, dagger_episodes=6, dagger_epochs=0.5)
+# two iterations: the quick demo averages them as the full one does
 QUICK = DemoPlan(data_scenes=("crossing", "frontal_approach"), data_episodes=1, label_every=10, test_fraction=0.5,
                  epochs=1.0, bench_records=4, eval_scenes=("frontal_approach",), eval_episodes=1, time_limit=4.0,
-                 downsample_empty=1, dagger_episodes=1, dagger_epochs=0.5, validation_episodes=1)
+                 downsample_empty=1, dagger_iterations=2, dagger_episodes=1, dagger_epochs=0.5)
 
 
 class Stages:
@@ -168,26 +173,30 @@ def dagger_plan(out: Path, model: Path, data: Path, plan: DemoPlan, workers: int
 
 
 def run_aggregation(dagger: "DaggerPlan", stages: Stages) -> tuple[str, Path]:
-    """DAgger from the trained model; returns the final run's name and model folder (chosen on the
-    validation seeds)."""
+    """DAgger from the trained model; returns the final run's name and model folder (by the DAgger
+    plan's rule: the average of the iterations)."""
     from apps.dagger import run_dagger
 
     result = run_dagger(dagger, stages)
     return result["final"], Path(result["final_model"])
 
 
-def record_one(out: Path, model: Path, plan: DemoPlan) -> Path:
-    """One episode of the final model recorded for Rerun (the first evaluation scene, first held-out seed)."""
+def record_one(out: Path, model: Path, run: str, plan: DemoPlan) -> Path:
+    """One episode of the final model (DAgger run ``run``) recorded for Rerun (the first evaluation
+    scene, first held-out seed)."""
     import autospatial_sim
     from autospatial_common.files import partial_path
     from eval.recorder import record_episode
     from policy import make_policy
 
     scene = plan.eval_scenes[0]
-    path = out / "recordings" / f"vlm-{scene}-s{plan.eval_seed}.rrd"
+    # named by the run: a folder resumed with more iterations may hand on another model
+    path = out / "recordings" / f"vlm-{run}-{scene}-s{plan.eval_seed}.rrd"
     if path.exists():
         print(f"      reusing {path}")
         return path
+    for stale in path.parent.glob("vlm-*.rrd"):   # an earlier final model's
+        stale.unlink()
     overrides = {"time_limit": plan.time_limit} if plan.time_limit else {}
     env = autospatial_sim.make_env(scene, **overrides)
     try:
@@ -201,6 +210,7 @@ def record_one(out: Path, model: Path, plan: DemoPlan) -> Path:
 
 def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, dict[str, Any]], plan: DemoPlan) -> Path:
     """demo.md; ``spatial``: the keyword scores by model (the one as trained, the final one)."""
+    from apps.dagger import final_reason
     from apps.dagger import format_value as fmt
 
     curve = json.loads((out / "dagger" / "curve.json").read_text(encoding="utf-8"))
@@ -211,7 +221,8 @@ def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, dict[str
              f"Closed loop on held-out seeds ({plan.eval_episodes} per scene of {', '.join(plan.eval_scenes)}, "
              "all scenes pooled):", "",
              "| run | training steps | success | collision | min distance (m) |", "|---|---|---|---|---|"]
-    names = {"iter0": "VLM as trained", "control": "VLM, same steps as more epochs (control)"}
+    names = {"iter0": "VLM as trained", "average": "VLM, average of the DAgger iterations' weights",
+             "control": "VLM, same steps as more epochs (control)"}
     for row in curve["rows"]:
         name = names.get(row["run"], f"VLM after DAgger iteration {row['run'][4:]}")
         name += " **(final model)**" if row["run"] == curve["final"] else ""
@@ -220,9 +231,8 @@ def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, dict[str
     for name, ref in curve["reference"].items():
         lines.append(f"| {name} | - | {fmt(ref['success'])} | {fmt(ref['collision'])} | "
                      f"{fmt(ref['min_distance_m'])} |")
-    lines += ["", "The final model is the run with the most successes on validation seeds of their own "
-              f"({plan.validation_episodes} per scene; `dagger/curve.md`), never chosen on the held-out seeds."
-              if plan.validation_episodes else "The final model is the last DAgger iteration's.",
+    reason = final_reason(curve["final"], curve["rule"])
+    lines += ["", f"The final model is {reason} (`dagger/curve.md`), never chosen on the held-out seeds.",
               "", f"With {plan.eval_episodes} seeds per scene one episode moves a rate by "
               f"{1 / (plan.eval_episodes * len(plan.eval_scenes)):.2f}; the same models on 10 seeds per scene: "
               f"`python bench/bench_closed_loop.py --demo {out}`.",
@@ -252,7 +262,7 @@ def run_demo(out: str | Path = "runs/demo", quick: bool = False, workers: int = 
     final_spatial = stages.run("spatial benchmark of the final model",
                                lambda: bench_model(out / "spatial-final", final, data, plan))
     recording = stages.run("recording one episode of the final model for Rerun",
-                           lambda: record_one(out, final, plan))
+                           lambda: record_one(out, final, final_run, plan))
     dagger = out / "dagger"
     last_eval = dagger / final_run / "eval"
     paths = {"dataset": data, "model": model, "final model": final, "spatial scores": out / "spatial" / "scores.json",

@@ -87,7 +87,7 @@ def main() -> int:
     if args.demo:
         from bench_closed_loop import models_of
 
-        models, _, plan = models_of(Path(args.demo))
+        models, _, _, plan = models_of(Path(args.demo))
         data = Path(plan["data"])
     elif args.data and args.models:
         models, data = [(m, Path(m)) for m in args.models], Path(args.data)

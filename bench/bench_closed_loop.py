@@ -2,12 +2,12 @@
 
 Evaluates, on held-out seeds (default 1000-1009 of crossing, overtaking and frontal_approach:
 30 episodes a row, never used by `generate` or the DAgger visits), the model as trained, the model
-after every DAgger iteration, the control arm (the same optimizer steps as more epochs of the
+after every DAgger iteration, the average of the iterations' weights, the control arm (the same optimizer steps as more epochs of the
 first data), each in its own evaluation, and the oracle and the straight baseline once on the same
 seeds, and prints the table and each target with the measured value:
 
-- the final model's success >= 0.7 (the run the demo chose on its validation seeds, which never
-  overlap these);
+- the final model's success >= 0.7 (the run the DAgger plan's rule hands on: the average of the
+  iterations' weights by default, or the pick on validation seeds, which never overlap these);
 - its collision rate <= half of straight's;
 - the final model better than the control (more successes or fewer collisions);
 - the spatial keyword score on the held-out split >= 0.7, of the model as trained and of the final
@@ -30,24 +30,27 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def models_of(demo: Path) -> tuple[list[tuple[str, Path]], str, dict]:
+def models_of(demo: Path) -> tuple[list[tuple[str, Path]], str, dict, dict]:
     """(run name, model folder) of a demo folder or of a DAgger folder, from its plan file: the
-    start, every iteration's model and the control arm (apps/dagger.py's layout); the name of the
-    final model's run (curve.json: chosen on the validation seeds, else the last iteration); the plan."""
+    start, every iteration's model, the average (from two iterations) and the control arm
+    (apps/dagger.py's layout); the name of the final model's run (curve.json); curve.json; the plan."""
     dagger = demo / "dagger" if (demo / "dagger").is_dir() else demo
     plan_file, curve_file = dagger / "dagger-plan.json", dagger / "curve.json"
     if not plan_file.exists() or not curve_file.exists():
         raise SystemExit(f"--demo {demo}: no finished DAgger run in it (no {plan_file} or {curve_file})")
     plan = json.loads(plan_file.read_text(encoding="utf-8"))
-    names = {"iter0": "as trained", **{f"iter{i}": f"DAgger {i}" for i in range(1, plan["iterations"] + 1)}}
+    names = {"iter0": "as trained", **{f"iter{i}": f"DAgger {i}" for i in range(1, plan["iterations"] + 1)},
+             "average": "average"}
     found = [("as trained", Path(plan["model"]))]
     found += [(f"DAgger {i}", dagger / f"iter{i}" / "model") for i in range(1, plan["iterations"] + 1)]
+    if plan["iterations"] >= 2 and (dagger / "average").is_dir():   # older runs had no average
+        found.append(("average", dagger / "average" / "model"))
     found.append(("control", dagger / "control" / "model"))
     missing = [str(path) for _, path in found if not (path / "autospatial_model.json").exists()]
     if missing:
         raise SystemExit(f"--demo {demo}: unfinished models: {', '.join(missing)}")
-    final = json.loads(curve_file.read_text(encoding="utf-8")).get("final", f"iter{plan['iterations']}")
-    return found, names[final], plan
+    curve = json.loads(curve_file.read_text(encoding="utf-8"))
+    return found, names[curve["final"]], curve, plan
 
 
 def main() -> int:
@@ -63,18 +66,18 @@ def main() -> int:
     p.add_argument("--out", default=None, help="evaluation folder (default: DEMO/held-out)")
     args = p.parse_args()
 
-    from apps.dagger import BASELINES, DaggerPlan, seeds_overlap
+    from apps.dagger import BASELINES, DaggerPlan, final_reason, seeds_overlap
     from apps.dagger import format_value as fmt
     from apps.dagger import pooled_metrics as pooled
     from eval.runner import evaluate
     from policy.tiny import read_marker
 
     demo = Path(args.demo)
-    models, final_run, plan = models_of(demo)
+    models, final_run, curve, plan = models_of(demo)
     first, validated = plan.get("validation_seed", 0), plan.get("validation_episodes", 0)
     if seeds_overlap(first, validated, args.seed, args.episodes):
         raise SystemExit(f"--seed {args.seed} --episodes {args.episodes}: these seeds overlap the validation seeds "
-                         f"{first}..{first + validated - 1} that chose the final model")
+                         f"{first}..{first + validated - 1} the models drove for validation")
     scenes = args.scenes
     root = Path(args.out) if args.out else demo / "held-out"
 
@@ -100,8 +103,9 @@ def main() -> int:
     for name, row in zip(BASELINES, (oracle, straight)):
         print(f"| {name} | - | {fmt(row['success'])} | {fmt(row['collision'])} | {fmt(row['min_distance_m'])} |")
 
-    print(f"\nfinal model: {final_run} (the demo's choice on its validation seeds)" if validated
-          else f"\nfinal model: {final_run} (the last iteration)")
+    # curve.json files older than the rule chose on validation seeds when there were any
+    rule = curve.get("rule", "validation" if validated else "last")
+    print(f"\nfinal model: {final_run} ({final_reason(curve['final'], rule)})")
     final, control = table[final_run], table["control"]
     limit = straight["collision"] / 2
     better = final["success"] > control["success"] or final["collision"] < control["collision"]

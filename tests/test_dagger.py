@@ -116,8 +116,15 @@ def test_plan_rejects_bad_values():
         DaggerPlan(model="m", data="d", out="o", validation_episodes=-1)
     DaggerPlan(model="m", data="d", out="o", eval_seed=1000, eval_episodes=3, validation_episodes=2,
                validation_seed=1003)
-    assert DaggerPlan(model="m", data="d", out="o", iterations=2, validation_episodes=0).stage_count() == 1 + 6 + 1
-    assert DaggerPlan(model="m", data="d", out="o", iterations=2, validation_episodes=1).stage_count() == 1 + 6 + 1 + 3
+    with pytest.raises(ValueError, match="final must be one of average, validation, last"):
+        DaggerPlan(model="m", data="d", out="o", final="best")
+    with pytest.raises(ValueError, match="final 'validation' needs validation_episodes > 0"):
+        DaggerPlan(model="m", data="d", out="o", final="validation")
+    # the start's evaluation, 3 stages per iteration, the average from two iterations, the control;
+    # with validation, one more per model (the start, the iterations, the average)
+    assert DaggerPlan(model="m", data="d", out="o", iterations=1).stage_count() == 1 + 3 + 1
+    assert DaggerPlan(model="m", data="d", out="o", iterations=2).stage_count() == 1 + 6 + 1 + 1
+    assert DaggerPlan(model="m", data="d", out="o", iterations=2, validation_episodes=1).stage_count() == 1 + 6 + 1 + 1 + 4
 
 
 def row(run, success, collision, validated=True):
@@ -125,19 +132,29 @@ def row(run, success, collision, validated=True):
     return {"run": run, "success": 0.0, "collision": 0.0, "validation": checked}
 
 
-def test_the_final_model_is_chosen_on_the_validation_seeds_never_the_held_out_ones():
+def test_the_final_model_is_chosen_by_the_rule_never_on_the_held_out_seeds():
     from apps.dagger import select_final
 
-    # the held-out columns (all 0 here) play no part; the control arm is never a candidate
+    # "validation": the held-out columns (all 0 here) play no part; the control arm is never a candidate
     rows = [row("iter0", 0.4, 0.3), row("iter1", 0.7, 0.2), row("iter2", 0.5, 0.1), row("control", 0.9, 0.0)]
-    assert select_final(rows) == "iter1"
+    assert select_final(rows, "validation") == "iter1"
     # equal successes: the fewer collisions; then the later run
-    assert select_final([row("iter0", 0.6, 0.3), row("iter1", 0.6, 0.1), row("iter2", 0.6, 0.2)]) == "iter1"
-    assert select_final([row("iter0", 0.6, 0.1), row("iter1", 0.6, 0.1)]) == "iter1"
+    assert select_final([row("iter0", 0.6, 0.3), row("iter1", 0.6, 0.1), row("iter2", 0.6, 0.2)], "validation") == "iter1"
+    assert select_final([row("iter0", 0.6, 0.1), row("iter1", 0.6, 0.1)], "validation") == "iter1"
     # a retraining that made it worse leaves the starting model final
-    assert select_final([row("iter0", 0.8, 0.1), row("iter1", 0.5, 0.1)]) == "iter0"
-    # no validation: the last iteration
-    assert select_final([row("iter0", 0, 0, False), row("iter1", 0, 0, False), row("control", 0, 0, False)]) == "iter1"
+    assert select_final([row("iter0", 0.8, 0.1), row("iter1", 0.5, 0.1)], "validation") == "iter0"
+    # the average is a candidate like the others
+    averaged = [row("iter0", 0.4, 0.3), row("iter1", 0.5, 0.2), row("iter2", 0.5, 0.1), row("average", 0.6, 0.2),
+                row("control", 0.9, 0.0)]
+    assert select_final(averaged, "validation") == "average"
+    assert select_final(averaged[:3] + [row("average", 0.5, 0.1)], "validation") == "average"   # the later
+    # no validation: the last iteration, never the average or the control arm
+    unchecked = [row("iter0", 0, 0, False), row("iter1", 0, 0, False), row("iter2", 0, 0, False),
+                 row("average", 0, 0, False), row("control", 0, 0, False)]
+    assert select_final(unchecked, "validation") == "iter2" and select_final(unchecked, "last") == "iter2"
+    # "average": the average whatever validation says; with one iteration there is none
+    assert select_final(averaged, "average") == "average" and select_final(unchecked, "average") == "average"
+    assert select_final([row("iter0", 0.9, 0.0), row("iter1", 0.1, 0.9), row("control", 0, 0)], "average") == "iter1"
 
 
 class Stops(Policy):

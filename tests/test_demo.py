@@ -6,16 +6,19 @@ from rerun.chunk import RrdReader
 
 from apps.demo import QUICK, run_demo
 from eval.results import EvaluationError, load_metrics
+from apps.dagger import pooled_metrics
 from eval.spatial import score_predictions
 from labeler.dataset import load_dataset
+from policy.tiny import read_marker
 
 
 def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     out = tmp_path / "demo"
     paths = run_demo(out, quick=True, workers=1)
     printed = capsys.readouterr().out
-    assert "[11/12] spatial benchmark of the final model" in printed
-    assert "[12/12] recording one episode of the final model" in printed and "replay with:    autospatial-sim replay" in printed
+    assert "[11/14] average of iterations 1-2: their weights averaged" in printed
+    assert "[13/14] spatial benchmark of the final model" in printed
+    assert "[14/14] recording one episode of the final model" in printed and "replay with:    autospatial-sim replay" in printed
 
     manifest = json.loads((paths["dataset"] / "manifest.json").read_text())
     assert manifest["counts"]["records"] > 0 and set(manifest["counts"]["split"]) == {"train", "test"}
@@ -29,22 +32,23 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
                                  split="test", skip_missing=True)
     assert rescored["overall"] == scores["overall"] and rescored["items"] == scores["items"]
 
-    # every model drove the validation seeds; the best of them is the final model
+    # the final model is the average of the two iterations' weights, evaluated like them
     curve = json.loads((out / "dagger" / "curve.json").read_text())
-    assert all(r["validation"]["episodes"] == QUICK.validation_episodes for r in curve["rows"][:2])
-    validation = load_metrics(out / "dagger" / "iter0" / "validation")
-    assert {r["seed"] for r in validation["episodes"]} == {2000} and validation["config"]["policy_names"] == ["vlm-model"]
-    from apps.dagger import select_final
-
-    assert curve["final"] == select_final(curve["rows"])
-    assert paths["final model"] == (paths["model"] if curve["final"] == "iter0" else out / "dagger" / "iter1" / "model")
-    final_eval = out / "dagger" / curve["final"] / "eval"
+    dagger = out / "dagger"
+    assert curve["final"] == "average" and curve["rule"] == "average"
+    assert paths["final model"] == dagger / "average" / "model"
+    assert read_marker(paths["final model"])["averaged_from"] == [str(dagger / f"iter{i}" / "model") for i in (1, 2)]
+    assert all(r.get("validation") is None for r in curve["rows"]) and not (dagger / "iter0" / "validation").exists()
+    final_eval = dagger / "average" / "eval"
     data = load_metrics(final_eval)
     assert [g["policy"] for g in data["aggregate"]] == ["vlm-model", "oracle", "straight"]
+    assert curve["rows"][3]["success"] == pooled_metrics(data, "vlm-model")["success"]
     vlm = [r for r in data["episodes"] if r["policy"] == "vlm-model"]
     assert vlm and all(r["metrics"]["decisions"] > 0 for r in vlm)
     assert (final_eval / "report.md").exists() and "DAgger iteration 1" in paths["summary"].read_text()
-    assert "(final model)" in paths["summary"].read_text() and "(final)" in (out / "dagger" / "curve.md").read_text()
+    assert "VLM, average of the DAgger iterations' weights **(final model)**" in paths["summary"].read_text()
+    assert "| average (final) |" in (dagger / "curve.md").read_text()
+    assert "The final model is the average of the iterations' weights" in paths["summary"].read_text()
     assert f"bench/bench_closed_loop.py --demo {out}" in paths["summary"].read_text()
     # the final model answered the same test records, scored as the first model's were
     final_scores = json.loads(paths["final spatial scores"].read_text())
@@ -53,8 +57,9 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     assert final_scores["records"] == QUICK.bench_records and rescored["items"] == final_scores["items"]
     assert f"- final model: overall {final_scores['overall']:.3f}" in paths["summary"].read_text()
     # DAgger: the model's own states, labelled by the oracle, joined the data it retrains on
-    assert [r["run"] for r in curve["rows"]] == ["iter0", "iter1", "control"]
-    assert curve["rows"][1]["steps"] > curve["rows"][0]["steps"]
+    assert [r["run"] for r in curve["rows"]] == ["iter0", "iter1", "iter2", "average", "control"]
+    assert curve["rows"][2]["steps"] > curve["rows"][1]["steps"] > curve["rows"][0]["steps"]
+    assert curve["rows"][3]["steps"] == curve["rows"][2]["steps"]   # the average trains no step of its own
     assert (out / "dagger" / "curve.png").stat().st_size > 0
     visited, _ = load_dataset(out / "dagger" / "iter1" / "visited")
     aggregated, _ = load_dataset(out / "dagger" / "iter1" / "data")
@@ -66,6 +71,7 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
              for batch in [chunk.to_record_batch()] if "step" in batch.schema.names
              for s in batch.column("step").to_pylist() if s is not None}
     assert steps and min(steps) == 0
+    assert [p.name for p in (out / "recordings").iterdir()] == ["vlm-average-frontal_approach-s1000.rrd"]
 
     # teacher-forced action agreement (bench/bench_action_agreement.py) counts every test record with
     # a round 2 once, in the group its oracle reason and action give (the module as that test loads it)
@@ -90,23 +96,38 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     with pytest.raises(EvaluationError, match="other settings"):   # another seed is another run
         run_demo(out, quick=True, workers=1, seed=QUICK.seed + 1)
 
-    # More iterations extend the run in the same folder: iteration 1 is kept, iteration 2 added,
-    # and the control arm trained again for the new compute.
-    from apps.dagger import DaggerPlan, run_dagger
+    # More iterations extend the run in the same folder: iterations 1-2 are kept, iteration 3
+    # added, the average taken again over the three, and the control arm trained again for the
+    # new compute.
+    from apps.dagger import DaggerPlan, run_dagger, select_final
 
-    dagger = out / "dagger"
     held = json.loads((dagger / "dagger-plan.json").read_text())
-    iter1 = (dagger / "iter1" / "model" / "model.safetensors").stat().st_mtime_ns
-    control_steps = curve["rows"][2]["steps"] - curve["rows"][0]["steps"]
-    extended = run_dagger(DaggerPlan(**{**held, "iterations": 2}))
-    assert [r["run"] for r in extended["rows"]] == ["iter0", "iter1", "iter2", "control"]
-    assert (dagger / "iter1" / "model" / "model.safetensors").stat().st_mtime_ns == iter1
-    assert "the control arm was trained for another compute" in capsys.readouterr().out
-    retrained = extended["rows"][3]["steps"] - extended["rows"][0]["steps"]
-    assert retrained > control_steps and json.loads((dagger / "dagger-plan.json").read_text())["iterations"] == 2
+    iter2 = (dagger / "iter2" / "model" / "model.safetensors").stat().st_mtime_ns
+    control_steps = curve["rows"][4]["steps"] - curve["rows"][0]["steps"]
+    extended = run_dagger(DaggerPlan(**{**held, "iterations": 3}))
+    assert [r["run"] for r in extended["rows"]] == ["iter0", "iter1", "iter2", "iter3", "average", "control"]
+    assert (dagger / "iter2" / "model" / "model.safetensors").stat().st_mtime_ns == iter2
+    printed = capsys.readouterr().out
+    assert "the control arm was trained for another compute" in printed
+    assert "averages other iterations; averaging iterations 1-3 again" in printed
+    assert read_marker(dagger / "average" / "model")["averaged_from"][-1] == str(dagger / "iter3" / "model")
+    averaged = load_metrics(dagger / "average" / "eval")      # evaluated anew, not the old average's episodes
+    assert extended["rows"][4]["success"] == pooled_metrics(averaged, "vlm-model")["success"]
+    retrained = extended["rows"][5]["steps"] - extended["rows"][0]["steps"]
+    assert retrained > control_steps and json.loads((dagger / "dagger-plan.json").read_text())["iterations"] == 3
+    # Another rule and validation seeds reuse every model and evaluation: every model, the average
+    # included, drives the validation seeds, and the best of them is the final model.
+    chosen = run_dagger(DaggerPlan(**{**held, "iterations": 3, "final": "validation", "validation_episodes": 1}))
+    printed = capsys.readouterr().out
+    assert "averaging" not in printed and f"reusing {dagger / 'average' / 'model'}" in printed
+    assert all(r["validation"]["episodes"] == 1 for r in chosen["rows"] if r["run"] != "control")
+    validation = load_metrics(dagger / "average" / "validation")
+    assert {r["seed"] for r in validation["episodes"]} == {2000} and validation["config"]["policy_names"] == ["vlm-model"]
+    assert chosen["final"] == select_final(chosen["rows"], "validation")
+    assert chosen["final_model"] == (paths["model"] if chosen["final"] == "iter0" else dagger / chosen["final"] / "model")
     # every retraining, the control arm's too, continues at the plan's share of the start's learning rate
     start_lr = json.loads((paths["model"] / "autospatial_model.json").read_text())["options"]["lr"]
-    for model in (dagger / "iter1" / "model", dagger / "iter2" / "model", dagger / "control" / "model"):
+    for model in (dagger / "iter1" / "model", dagger / "iter3" / "model", dagger / "control" / "model"):
         lr = json.loads((model / "autospatial_model.json").read_text())["options"]["lr"]
         assert lr == pytest.approx(DaggerPlan.lr_scale * start_lr)
     with pytest.raises(ValueError, match="beta differ"):
