@@ -83,10 +83,10 @@ class DaggerPlan:
     lr_scale: float = 0.25
     eval_episodes: int = 3      # held-out seeds per scene
     eval_seed: int = 1000       # the first held-out seed
-    # which model is handed on (FINAL_RULES, module docstring). "average": on the demo's three seeds
-    # (30 held-out episodes each, 2026-12-22) the average of iterations 1-3 reached 0.80 / 0.77 / 0.70
-    # success where the pick on 9 validation episodes reached 0.93 / 0.60 / 0.63, and the same models
-    # re-scored on 4, 5 or 6 validation seeds per scene each picked differently.
+    # which model is handed on (FINAL_RULES, module docstring). "average": on the demo's seeds 0-3
+    # (30 held-out episodes each, 2026-12-22) the average of iterations 1-3 reached 0.80 / 0.77 /
+    # 0.70 / 0.87 success; the pick on 9 validation episodes reached 0.93 / 0.60 / 0.63 on seeds 0-2,
+    # and the same models re-scored on 4, 5 or 6 validation seeds per scene each picked differently.
     final: str = "average"
     # validation seeds per scene (0: none); every model drives them, and with final "validation"
     # they choose the final model, so they are never the held-out seeds that measure it
@@ -111,7 +111,8 @@ class DaggerPlan:
         if self.final not in FINAL_RULES:
             raise ValueError(f"final must be one of {', '.join(FINAL_RULES)}, got {self.final!r}")
         if self.final == "validation" and not self.validation_episodes:
-            raise ValueError("final 'validation' needs validation_episodes > 0 (the seeds that choose)")
+            raise ValueError("final 'validation' needs validation_episodes > 0 (--validation-episodes: the seeds "
+                             "that choose)")
         if seeds_overlap(self.validation_seed, self.validation_episodes, self.eval_seed, self.eval_episodes):
             raise ValueError(f"validation seeds {self.validation_seed}..{self.validation_seed + self.validation_episodes - 1}"
                              f" overlap the held-out seeds {self.eval_seed}..{self.eval_seed + self.eval_episodes - 1}: "

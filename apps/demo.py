@@ -1,4 +1,4 @@
-"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (about 15
+"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (about 13
 minutes on 2 cores; --quick is the CI size).
 
     OUT/data/            a small simulated spatial VQA dataset (the oracle driving with DART noise),
@@ -35,7 +35,7 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class DemoPlan:
-    """Sizes of every stage (the full demo: about 15 minutes on 2 cores, 3 of them the first
+    """Sizes of every stage (the full demo: about 13 minutes on 2 cores, 3 of them the first
     training and 2 the control arm; README)."""
 
     data_scenes: tuple[str, ...]
@@ -63,12 +63,12 @@ class DemoPlan:
     seed: int = 0
 
 
-# the full demo (about 15 minutes on 2 cores, README); `train` runs with its defaults. Three DAgger
+# the full demo (about 13 minutes on 2 cores, README); `train` runs with its defaults. Three DAgger
 # iterations of 6 visited episodes per scene at half an epoch each; the final model is the average
 # of the three iterations' weights (apps/dagger.py; README "Closed loop" and
-# bench/bench_closed_loop.py: seeds 0, 1 and 2 on 30 held-out episodes). The pick among the models
-# on 3 validation seeds per scene, which it replaced, cost 2 minutes and handed on a model worse
-# than the average on two seeds of three.
+# bench/bench_closed_loop.py: seeds 0-3 on 30 held-out episodes). The pick among the models on 3
+# validation seeds per scene, which it replaced, cost 2 minutes and handed on a model worse than
+# the average on two seeds of three.
 # Five data scenes: dense_crowd is left out. Its up to eight boxes a frame held 55% of the test
 # split's pedestrians and a third of the training time (283 s with it, 183 s without), for
 # closed-loop scenes with one to three pedestrians; with it the demo took 18-19 minutes here and

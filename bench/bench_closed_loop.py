@@ -17,7 +17,8 @@ seeds, and prints the table and each target with the measured value:
 
 The demo's own report uses 3 seeds per scene (9 episodes, one episode = 0.11); this is the
 larger sample for the same models. Episodes are deterministic: a rerun into the same --out
-reuses every finished episode.
+reuses every finished episode of the same model files (a model trained or averaged again is run
+again).
 """
 from __future__ import annotations
 

@@ -37,13 +37,40 @@ class EpisodeJob:
     scene: str
     seed: int
     time_limit: float | None = None     # overrides the scene's time limit
+    model: str | None = None            # model_version of a "vlm:" policy's folder
 
     @property
     def episode_id(self) -> str:
         return f"{self.policy_name}-{scene_slug(self.scene)}-s{self.seed}"
 
     def key(self) -> dict[str, Any]:
-        return {"policy": self.policy, "scene": self.scene, "seed": self.seed, "time_limit": self.time_limit}
+        key = {"policy": self.policy, "scene": self.scene, "seed": self.seed, "time_limit": self.time_limit}
+        return key if self.model is None else {**key, "model": self.model}
+
+
+# what identifies a trained model's files without reading its weights (GBs for a real checkpoint)
+MODEL_VERSION_FILES = ("autospatial_model.json", "config.json")
+
+
+def model_version(spec: str) -> str | None:
+    """For "vlm:PATH", a hash of the model folder's marker and config and of its weight files'
+    names, sizes and modification times; None for other policies or a missing folder. A model
+    trained (or averaged) again at the same path gets another version, so its earlier episodes are
+    run again instead of being reused as its own."""
+    import hashlib
+
+    kind, _, arg = spec.partition(":")
+    folder = Path(arg)
+    if kind.strip().lower() != "vlm" or not folder.is_dir():
+        return None
+    digest = hashlib.sha256()
+    for name in MODEL_VERSION_FILES:
+        if (folder / name).is_file():
+            digest.update(name.encode() + b"\0" + (folder / name).read_bytes())
+    for weights in sorted(folder.glob("*.safetensors")) + sorted(folder.glob("*.bin")):
+        stat = weights.stat()
+        digest.update(f"{weights.name}:{stat.st_size}:{stat.st_mtime_ns}".encode())
+    return digest.hexdigest()[:16]
 
 
 class EvaluationError(ValueError):
@@ -83,7 +110,8 @@ def plan_episodes(policies: Sequence[str], scenes: Sequence[str], episodes: int,
             raise EvaluationError(f"--scenes: {slugs[slug]!r} and {scene!r} would share the episode ids "
                                   f"'*-{slug}-s*'; rename one of the scene files")
         slugs[slug] = scene
-    return [EpisodeJob(p, n, s, seed + k, time_limit) for p, n in zip(policies, names) for s in scenes
+    versions = {p: model_version(p) for p in policies}
+    return [EpisodeJob(p, n, s, seed + k, time_limit, versions[p]) for p, n in zip(policies, names) for s in scenes
             for k in range(episodes)]
 
 

@@ -80,6 +80,27 @@ def test_interrupted_run_resumes_to_the_same_metrics(tmp_path, monkeypatch):
     assert calls[0] not in rerun_calls and calls[1] in rerun_calls and len(rerun_calls) == 8 - 1
 
 
+def test_a_model_trained_again_at_the_same_path_is_evaluated_again(tmp_path, monkeypatch):
+    from policy.tiny import TinyConfig, build_tiny_model, write_marker
+
+    small = TinyConfig(image_size=32, patch_size=8, vision_hidden=16, vision_layers=1, vision_heads=2,
+                       text_hidden=32, text_layers=1, text_heads=2, text_kv_heads=1, text_intermediate=64,
+                       vocab_size=400)
+    model = build_tiny_model(tmp_path / "model", config=small)
+    real, ran = runner.run_episode, []
+    monkeypatch.setattr(runner, "run_episode", lambda job, root, record=False: (
+        ran.append(job.episode_id), real(job, root, record))[1])
+    args = ([f"vlm:{model}", "oracle"], ["frontal_approach"], 1, 0, tmp_path / "eval")
+    runner.evaluate(*args, time_limit=0.5, progress=False)
+    runner.evaluate(*args, time_limit=0.5, progress=False)
+    assert ran == ["vlm-model-frontal_approach-s0", "oracle-frontal_approach-s0"]   # the second run reused both
+    write_marker(model, {"trained": True, "steps": 1})    # what a new training leaves at the same path
+    runner.evaluate(*args, time_limit=0.5, progress=False)
+    assert ran[2:] == ["vlm-model-frontal_approach-s0"]    # its old episode is not the new model's
+    saved = json.loads((tmp_path / "eval" / "episodes" / "vlm-model-frontal_approach-s0.json").read_text())
+    assert saved["job"]["model"] and "model" not in plan_episodes(["oracle"], ["crossing"], 1, 0)[0].key()
+
+
 def test_two_workers_give_the_same_metrics_as_one(tmp_path):
     args = (["oracle", "straight"], ["frontal_approach"], 2, 3)
     one = runner.evaluate(*args, tmp_path / "w1", workers=1, progress=False)
