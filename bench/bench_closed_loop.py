@@ -2,9 +2,10 @@
 
 Evaluates, on held-out seeds (default 1000-1009 of crossing, overtaking and frontal_approach:
 30 episodes a row, never used by `generate` or the DAgger visits), the model as trained, the model
-after every DAgger iteration, the average of the iterations' weights, the control arm (the same optimizer steps as more epochs of the
-first data), each in its own evaluation, and the oracle and the straight baseline once on the same
-seeds, and prints the table and each target with the measured value:
+after every DAgger iteration, the average of the iterations' weights, the control arm (the same
+optimizer steps as more epochs of the first data), each in its own evaluation, and the oracle and
+the straight baseline once on the same seeds, and prints the table and each target with the
+measured value:
 
 - the final model's success >= 0.7 (the run the DAgger plan's rule hands on: the average of the
   iterations' weights by default, or the pick on validation seeds, which never overlap these);
