@@ -303,6 +303,12 @@ def validate_model(plan: DaggerPlan, model: Path, folder: Path) -> dict[str, flo
     return pooled_metrics(metrics)
 
 
+def run_model(out: Path, start: Path, run: str) -> Path:
+    """The model folder of run ``run`` ("iter0", "iterN", "average", "control") of the DAgger run in
+    ``out``: OUT/RUN/model, and for "iter0" the starting model ``start``."""
+    return Path(start) if run == "iter0" else Path(out) / run / "model"
+
+
 def select_final(rows: list[dict[str, Any]], rule: str) -> str:
     """The run of the final model by ``rule`` (FINAL_RULES): "average", the average when the run has
     one; "validation", the most validation successes, then the fewest validation collisions, then
@@ -329,15 +335,14 @@ def average_iterations(plan: DaggerPlan, out: Path) -> Path:
     from policy.averaging import average_models
     from policy.tiny import read_marker
 
-    folder = out / "average"
-    model = folder / "model"
-    sources = [out / f"iter{i}" / "model" for i in range(1, plan.iterations + 1)]
+    model = run_model(out, Path(plan.model), "average")
+    sources = [run_model(out, Path(plan.model), f"iter{i}") for i in range(1, plan.iterations + 1)]
     if model.exists():
         if read_marker(model).get("averaged_from") == [str(m) for m in sources]:
             print(f"      reusing {model}")
             return model
         print(f"      {model} averages other iterations; averaging iterations 1-{plan.iterations} again")
-        shutil.rmtree(folder)
+        shutil.rmtree(model.parent)
     # no training steps of its own: the curve counts the last iteration's
     return average_models(sources, model, {"steps": 0})
 
@@ -365,12 +370,13 @@ def _steps(model: Path) -> int:
 def control_epochs(plan: DaggerPlan, out: Path) -> float:
     """Epochs of the starting dataset that take as many optimizer steps as all the retraining."""
     from policy.tiny import read_marker
+    from policy.train import steps_per_epoch
 
-    steps = sum(_steps(out / f"iter{i}" / "model") for i in range(1, plan.iterations + 1))
+    steps = sum(_steps(run_model(out, Path(plan.model), f"iter{i}")) for i in range(1, plan.iterations + 1))
     marker = read_marker(plan.model)
     options = marker["options"]
-    per_epoch = math.ceil(math.ceil(marker["counts"]["used"] / options["batch_size"]) / options["grad_accum"])
-    return max(steps / max(per_epoch, 1), 1e-3)
+    per_epoch = steps_per_epoch(marker["counts"]["used"], options["batch_size"], options["grad_accum"])
+    return max(steps / per_epoch, 1e-3)
 
 
 def format_value(value: float | None) -> str:
@@ -490,20 +496,20 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
         stages.run(f"iteration {i}: the model drives, the oracle labels (beta {plan.beta_at(i):.2f})",
                    lambda: visit(plan, i, model, folder / "visited"))
         data = aggregate(plan, i, out)
-        marker = stages.run(f"iteration {i}: retraining on {data}", lambda: retrain(model, data, folder / "model",
+        retrained = run_model(out, start, f"iter{i}")
+        marker = stages.run(f"iteration {i}: retraining on {data}", lambda: retrain(model, data, retrained,
                                                                                    plan.epochs, lr))
-        model = folder / "model"
+        model = retrained
         metrics = stages.run(f"iteration {i}: closed-loop evaluation", lambda: evaluate_model(plan, model,
                                                                                               folder / "eval"))
         rows.append({"run": f"iter{i}", "steps": rows[-1]["steps"] + int(marker["steps"]),
                      "records": marker["counts"]["used"], **pooled_metrics(metrics, _vlm_name(metrics)),
                      "validation": validated(model, folder, f"iteration {i}")})
     if plan.averaged():
-        averaged = out / "average" / "model"
+        averaged = run_model(out, start, "average")
 
         def average() -> dict[str, Any]:
-            average_iterations(plan, out)
-            return evaluate_model(plan, averaged, out / "average" / "eval")
+            return evaluate_model(plan, average_iterations(plan, out), out / "average" / "eval")
 
         metrics = stages.run(f"average of iterations 1-{plan.iterations}: their weights averaged, closed-loop "
                              "evaluation", average)
@@ -511,7 +517,7 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
                      **pooled_metrics(metrics, _vlm_name(metrics)),
                      "validation": validated(averaged, out / "average", "average")})
     epochs = control_epochs(plan, out)
-    control_model = out / "control" / "model"
+    control_model = run_model(out, start, "control")
 
     def control_arm() -> dict[str, Any]:
         if control_model.exists() and not math.isclose(
@@ -527,7 +533,7 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
                  "records": read_marker(control_model)["counts"]["used"], **pooled_metrics(control, _vlm_name(control))})
     refs = {name: pooled_metrics(first, name) for name in BASELINES}
     final = select_final(rows, plan.final)
-    final_model = start if final == "iter0" else out / final / "model"
+    final_model = run_model(out, start, final)
     write_json(out / "curve.json", {"rows": rows, "reference": refs, "final": final, "rule": plan.final,
                                     "final_model": str(final_model)})
     plot = write_curve(out, rows, refs, final, plan.final)

@@ -36,18 +36,18 @@ def models_of(demo: Path) -> tuple[list[tuple[str, Path]], str, dict, dict]:
     """(run name, model folder) of a demo folder or of a DAgger folder, from its plan file: the
     start, every iteration's model, the average (from two iterations) and the control arm
     (apps/dagger.py's layout); the name of the final model's run (curve.json); curve.json; the plan."""
+    from apps.dagger import run_model
+
     dagger = demo / "dagger" if (demo / "dagger").is_dir() else demo
     plan_file, curve_file = dagger / "dagger-plan.json", dagger / "curve.json"
     if not plan_file.exists() or not curve_file.exists():
         raise SystemExit(f"--demo {demo}: no finished DAgger run in it (no {plan_file} or {curve_file})")
     plan = json.loads(plan_file.read_text(encoding="utf-8"))
-    names = {"iter0": "as trained", **{f"iter{i}": f"DAgger {i}" for i in range(1, plan["iterations"] + 1)},
-             "average": "average"}
-    found = [("as trained", Path(plan["model"]))]
-    found += [(f"DAgger {i}", dagger / f"iter{i}" / "model") for i in range(1, plan["iterations"] + 1)]
+    names = {"iter0": "as trained", **{f"iter{i}": f"DAgger {i}" for i in range(1, plan["iterations"] + 1)}}
     if plan["iterations"] >= 2 and (dagger / "average").is_dir():   # older runs had no average
-        found.append(("average", dagger / "average" / "model"))
-    found.append(("control", dagger / "control" / "model"))
+        names["average"] = "average"
+    names["control"] = "control"
+    found = [(name, run_model(dagger, Path(plan["model"]), run)) for run, name in names.items()]
     missing = [str(path) for _, path in found if not (path / "autospatial_model.json").exists()]
     if missing:
         raise SystemExit(f"--demo {demo}: unfinished models: {', '.join(missing)}")
