@@ -53,8 +53,12 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _bench_spatial(args: argparse.Namespace) -> int:
 
-    from eval.spatial import answer_with_model, format_scores, score_predictions
+    from eval.spatial import answer_with_model, format_mirror_gap, format_scores, score_mirrored, score_predictions
 
+    if args.mirror and not args.model:
+        print("autospatial-sim bench-spatial: error: --mirror needs --model (the model is asked again on the "
+              "mirrored images)", file=sys.stderr)
+        return 2
     if args.model:
         predictions = answer_with_model(args.model, args.data or Path(args.labels).parent, args.split,
                                         args.limit, args.save_predictions)
@@ -64,6 +68,14 @@ def _bench_spatial(args: argparse.Namespace) -> int:
     result = score_predictions(args.labels, predictions, split=args.split,
                                skip_missing=bool(args.model and args.limit))
     print(format_scores(result))
+    if args.mirror:
+        mirrored = score_mirrored(args.labels, answer_with_model(
+            args.model, args.data or Path(args.labels).parent, args.split, args.limit, mirror=True),
+            split=args.split, skip_missing=bool(args.limit))
+        print("\nOn the mirrored images, against the mirrored labels:")
+        print(format_scores(mirrored))
+        print(format_mirror_gap(result, mirrored))
+        result = {**result, "mirrored": mirrored}
     if args.out:
         out = write_json(args.out, result)
         print(f"scores: {out}")
@@ -134,6 +146,11 @@ def _add_bench_spatial(sub: argparse._SubParsersAction) -> None:
                    "(default: test)")
     p.add_argument("--limit", type=positive_int, default=None, help="with --model: answer at most N records")
     p.add_argument("--save-predictions", help="with --model: also write the model's answers to this JSONL")
+    p.add_argument("--mirror", action="store_true",
+                   help="with --model: also ask every record on its image flipped left to right and score the "
+                   "answers against the mirrored labels (left <-> right, east <-> west). A model that reads where "
+                   "each box is scores about the same on both; one that answers from what the scenes usually "
+                   "look like drops, most in zone (the scores JSON gets a 'mirrored' entry)")
     p.add_argument("--out", help="write {overall, direction, zone, distance, items, ...} to this JSON file")
     p.set_defaults(func=_bench_spatial)
 

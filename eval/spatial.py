@@ -233,11 +233,32 @@ def format_scores(result: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def format_mirror_gap(result: Mapping[str, Any], mirrored: Mapping[str, Any]) -> str:
+    """One line: each aspect's score on the mirrored images minus on the images as they are."""
+    def gap(key: str) -> str:
+        if result[key] is None or mirrored[key] is None:
+            return f"{key} -"
+        return f"{key} {mirrored[key] - result[key]:+.3f}"
+
+    return "mirrored minus as is: " + ", ".join(gap(k) for k in ("overall", *ASPECTS))
+
+
 def answer_with_model(model_dir: str | Path, data_dir: str | Path, split: str | None = "test",
                       limit: int | None = None, save_to: str | Path | None = None,
-                      progress: bool = True) -> dict[str, str]:
+                      progress: bool = True, mirror: bool = False) -> dict[str, str]:
     """The model's answers to a dataset's records (policy.spatial.answer_spatial), as `{id: answer}`;
-    `save_to` also writes them as a predictions JSONL."""
+    `save_to` also writes them as a predictions JSONL; `mirror`: asked on the mirrored images."""
     from policy.spatial import answer_spatial
 
-    return load_predictions(answer_spatial(model_dir, data_dir, split, limit, out=save_to, progress=progress))
+    return load_predictions(answer_spatial(model_dir, data_dir, split, limit, out=save_to, progress=progress,
+                                           mirror=mirror))
+
+
+def score_mirrored(labels: str | Path | Sequence[Mapping[str, Any]], predictions, split: str | None = None,
+                   skip_missing: bool = False) -> dict[str, Any]:
+    """`score_predictions` of answers given on the mirrored images, against the mirrored labels
+    (labeler/mirror.py: zones and directions swapped left to right; distances kept)."""
+    from labeler.mirror import mirror_record_labels
+
+    mirrored = [mirror_record_labels(r) for r in load_labels(labels, split)]
+    return score_predictions(mirrored, predictions, split=split, skip_missing=skip_missing)

@@ -53,7 +53,11 @@ ADVICE = {
     "crossing_east_to_west": "The robot should let it cross before moving on.",
     "pass_by": "It will pass beside the robot, so the robot can keep its course with some space.",
 }
-RISK_ORDER = ("trajectory_conflict", "crossing_west_to_east", "crossing_east_to_west", "pass_by")
+# How much each interaction constrains the robot, most first; the reasoning names the riskiest
+# pedestrian, the nearer of two of the same rank. The two path crossings are one rank (the paper's
+# one "path crossing" pattern, by direction): ranked apart, a far crossing from the west would be
+# "most relevant" over a near one from the east, and the text would not be its own mirror image.
+RISK_RANK = {"trajectory_conflict": 0, "crossing_west_to_east": 1, "crossing_east_to_west": 1, "pass_by": 2}
 
 _RELATION_PHRASES = dict(vocab.RELATIONS)
 _GESTURE_PHRASES = dict(vocab.GESTURES)
@@ -124,8 +128,8 @@ def _prediction_phrase(label: PedestrianLabel) -> str:
 
 
 def _risky(labels: Sequence[PedestrianLabel]) -> list[PedestrianLabel]:
-    risky = [p for p in labels if p.interaction in RISK_ORDER]
-    return sorted(risky, key=lambda p: (RISK_ORDER.index(p.interaction), p.distance_m))
+    risky = [p for p in labels if p.interaction in RISK_RANK]
+    return sorted(risky, key=lambda p: (RISK_RANK[p.interaction], p.distance_m))
 
 
 def _fill(template: str, label: PedestrianLabel, **fields: str) -> str:

@@ -179,6 +179,42 @@ def test_answer_spatial_asks_the_test_records(trained, dataset, tmp_path):
     assert len(answer_spatial(trained[0], dataset, "test", limit=1, max_new_tokens=4, progress=False)) == 1
 
 
+def test_mirror_asks_on_the_flipped_image_and_bench_spatial_scores_it(trained, dataset, tmp_path, capsys):
+    """answer_spatial(mirror=True) gives what the model answers for a copy of the dataset whose
+    images were flipped on disk and whose questions were mirrored; bench-spatial --mirror scores
+    those answers against the mirrored labels."""
+    import shutil
+
+    from apps.cli import main
+    from labeler.mirror import mirror_text
+    from policy.spatial import answer_spatial
+
+    flipped = tmp_path / "flipped"
+    shutil.copytree(dataset, flipped)
+    for path in (flipped / "images").glob("*.png"):
+        image = cv2.imread(str(path))
+        cv2.imwrite(str(path), image[:, ::-1])
+    llava = json.loads((flipped / "llava.json").read_text())
+    for item in llava:
+        item["conversations"][0]["value"] = mirror_text(item["conversations"][0]["value"])
+    (flipped / "llava.json").write_text(json.dumps(llava))
+    mirrored = answer_spatial(trained[0], dataset, "test", max_new_tokens=24, progress=False, mirror=True)
+    assert mirrored == answer_spatial(trained[0], flipped, "test", max_new_tokens=24, progress=False)
+
+    out = tmp_path / "scores.json"
+    assert main(["bench-spatial", "--labels", str(dataset / "labels.jsonl"), "--model", str(trained[0]),
+                 "--mirror", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "On the mirrored images" in printed and "mirrored minus as is: overall" in printed
+    scores = json.loads(out.read_text())
+    by_id = {row["id"]: row for row in scores["mirrored"]["items"] if row["aspect"] == "zone"}
+    original = {row["id"]: row for row in scores["items"] if row["aspect"] == "zone"}
+    assert by_id.keys() == original.keys() and by_id
+    flip = {"left": "right", "slightly_left": "slightly_right", "front": "front",
+            "slightly_right": "slightly_left", "right": "left"}
+    assert all(by_id[i]["label"] == flip[original[i]["label"]] for i in by_id)
+
+
 def test_train_cli_reports_bad_input(tmp_path):
     run = subprocess.run([sys.executable, "-m", "apps.cli", "train", "--data", str(tmp_path / "none"),
                           "--out", str(tmp_path / "m")], capture_output=True, text=True, timeout=120)
