@@ -59,9 +59,9 @@ def _bench_spatial(args: argparse.Namespace) -> int:
         print("autospatial-sim bench-spatial: error: --mirror needs --model (the model is asked again on the "
               "mirrored images)", file=sys.stderr)
         return 2
+    data = args.data or Path(args.labels).parent
     if args.model:
-        predictions = answer_with_model(args.model, args.data or Path(args.labels).parent, args.split,
-                                        args.limit, args.save_predictions)
+        predictions = answer_with_model(args.model, data, args.split, args.limit, args.save_predictions)
     else:
         predictions = args.predictions
     # With --limit only the answered records are scored; otherwise a missing answer scores 0.
@@ -69,9 +69,8 @@ def _bench_spatial(args: argparse.Namespace) -> int:
                                skip_missing=bool(args.model and args.limit))
     print(format_scores(result))
     if args.mirror:
-        mirrored = score_mirrored(args.labels, answer_with_model(
-            args.model, args.data or Path(args.labels).parent, args.split, args.limit, mirror=True),
-            split=args.split, skip_missing=bool(args.limit))
+        answers = answer_with_model(args.model, data, args.split, args.limit, mirror=True)
+        mirrored = score_mirrored(args.labels, answers, split=args.split, skip_missing=bool(args.limit))
         print("\nOn the mirrored images, against the mirrored labels:")
         print(format_scores(mirrored))
         print(format_mirror_gap(result, mirrored))
