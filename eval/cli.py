@@ -60,8 +60,15 @@ def _bench_spatial(args: argparse.Namespace) -> int:
               "mirrored images)", file=sys.stderr)
         return 2
     data = args.data or Path(args.labels).parent
+    model = args.model
+    if args.mirror:   # both passes ask one loaded model; a bad --data fails before it loads
+        from policy.generation import load_model
+        from policy.spatial import test_records
+
+        test_records(data, args.split, args.limit)
+        model = load_model(args.model)
     if args.model:
-        predictions = answer_with_model(args.model, data, args.split, args.limit, args.save_predictions)
+        predictions = answer_with_model(model, data, args.split, args.limit, args.save_predictions)
     else:
         predictions = args.predictions
     # With --limit only the answered records are scored; otherwise a missing answer scores 0.
@@ -69,7 +76,7 @@ def _bench_spatial(args: argparse.Namespace) -> int:
                                skip_missing=bool(args.model and args.limit))
     print(format_scores(result))
     if args.mirror:
-        answers = answer_with_model(args.model, data, args.split, args.limit, mirror=True)
+        answers = answer_with_model(model, data, args.split, args.limit, mirror=True)
         mirrored = score_mirrored(args.labels, answers, split=args.split, skip_missing=bool(args.limit))
         print("\nOn the mirrored images, against the mirrored labels:")
         print(format_scores(mirrored))

@@ -67,3 +67,9 @@ def mirror_pedestrian(label: Mapping[str, Any]) -> dict[str, Any]:
 def mirror_record_labels(record: Mapping[str, Any]) -> dict[str, Any]:
     """A labels.jsonl record with every pedestrian's codes mirrored (the scorer's view of the flip)."""
     return {**record, "pedestrians": [mirror_pedestrian(p) for p in record.get("pedestrians") or []]}
+
+
+def mirror_conversations(llava: Mapping[str, Any]) -> dict[str, Any]:
+    """A llava.json record with the sides of every turn swapped (its image is flipped when loaded)."""
+    return {**llava, "conversations": [{**turn, "value": mirror_text(turn["value"])}
+                                       for turn in llava.get("conversations") or []]}

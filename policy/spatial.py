@@ -23,11 +23,12 @@ def test_records(data_dir: str | Path, split: str | None = "test", limit: int | 
     return records
 
 
-def answer_spatial(model_dir: str | Path, data_dir: str | Path, split: str | None = "test", limit: int | None = None, *,
+def answer_spatial(model_dir: str | Path | Any, data_dir: str | Path, split: str | None = "test", limit: int | None = None, *,
                    out: str | Path | None = None, batch_size: int = 16, max_new_tokens: int = 384,
                    device: str | None = None, progress: bool = True, mirror: bool = False) -> list[dict]:
     """Ask ``model_dir`` the round-1 question of each ``split`` record of ``data_dir``; with
     ``mirror``, on the image flipped left to right, the question's sides swapped (labeler/mirror.py).
+    ``model_dir`` may also be a ``policy.generation.LoadedModel``, to ask one model several times.
 
     Returns ``[{"id", "answer"}, ...]`` in record order; with ``out`` also writes them as JSONL.
     The image is the record's training image (colour boxes drawn), the question its own round-1
@@ -35,9 +36,9 @@ def answer_spatial(model_dir: str | Path, data_dir: str | Path, split: str | Non
     """
     from tqdm import tqdm
 
-    from labeler.mirror import mirror_image
+    from labeler.mirror import mirror_conversations, mirror_image
     from policy.conversation import first_question, record_messages
-    from policy.generation import generate_batch, load_model
+    from policy.generation import LoadedModel, generate_batch, load_model
     from policy.prompts import system_prompt
     from policy.images import load_rgb
 
@@ -45,7 +46,7 @@ def answer_spatial(model_dir: str | Path, data_dir: str | Path, split: str | Non
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     data = Path(data_dir)
     records = test_records(data, split, limit)
-    loaded = load_model(model_dir, device=device)
+    loaded = model_dir if isinstance(model_dir, LoadedModel) else load_model(model_dir, device=device)
     system = system_prompt() if loaded.system_prompt else None
     predictions: list[dict] = []
     bar = tqdm(total=len(records), desc=f"spatial answers ({loaded.name})", unit="record", disable=not progress)
@@ -54,14 +55,11 @@ def answer_spatial(model_dir: str | Path, data_dir: str | Path, split: str | Non
         prompts, images = [], []
         for record in chunk:
             where = f"{data / 'llava.json'}: record {record.id!r}"
-            question = first_question(record_messages(record.llava, system=system, where=where))
-            image = record.llava.get("image")
+            llava = mirror_conversations(record.llava) if mirror else record.llava
+            prompts.append(first_question(record_messages(llava, system=system, where=where)))
+            image = llava.get("image")
             pixels = load_rgb(data / image) if image else None
-            if mirror:
-                question = [_mirror_message(m) for m in question]
-                pixels = None if pixels is None else mirror_image(pixels)
-            prompts.append(question)
-            images.append(pixels)
+            images.append(mirror_image(pixels) if mirror and pixels is not None else pixels)
         answers = generate_batch(loaded, prompts, images, max_new_tokens=max_new_tokens)
         predictions += [{"id": record.id, "answer": answer} for record, answer in zip(chunk, answers)]
         bar.update(len(chunk))
@@ -69,19 +67,6 @@ def answer_spatial(model_dir: str | Path, data_dir: str | Path, split: str | Non
     if out is not None:
         write_predictions(out, predictions)
     return predictions
-
-
-def _mirror_message(message: dict) -> dict:
-    """A chat message with the sides of its text swapped (the system prompt is left as it is)."""
-    from labeler.mirror import mirror_text
-
-    if message["role"] == "system":
-        return message
-    content = message["content"]
-    if isinstance(content, str):
-        return {**message, "content": mirror_text(content)}
-    return {**message, "content": [{**part, "text": mirror_text(part["text"])} if part.get("type") == "text" else part
-                                   for part in content]}
 
 
 def write_predictions(path: str | Path, predictions: list[dict]) -> Path:
