@@ -38,6 +38,11 @@ TINY = "tiny"
 PAPER_LR, PAPER_BATCH, PAPER_ACCUM = 2e-5, 8, 4
 TINY_LR, TINY_BATCH, TINY_ACCUM = 2e-3, 8, 1
 PAPER_EPOCHS, TINY_EPOCHS, TINY_DOWNSAMPLE_EMPTY, TINY_REPEAT_AVOIDING = 3.0, 5.0, 4, 3
+# The tiny model's answers are mostly template words it learns within the first epoch; a zone,
+# distance or direction token is one in about 40 answer tokens and is what it must read from the
+# image. Counted 4 times, the demo's seeds 1 and 3 scored 0.559 / 0.665 on their splits as trained
+# instead of 0.521 / 0.642 (10 times: 0.657 on seed 3).
+TINY_GROUNDING_WEIGHT = 4.0
 AVOIDING = frozenset({"yield", "pass_behind", "pass_left", "pass_right", "slow_down"})
 
 
@@ -70,6 +75,10 @@ class TrainOptions:
     # None: 3 for tiny, 1 for a checkpoint.
     repeat_avoiding: int | None = None
     auto_round2: bool = True
+    # Loss weight of the answer tokens that are a phrase of the grounding vocabulary (zone,
+    # distance bin, direction, prediction, interaction) against 1 for the rest. None: 4 for tiny,
+    # 1 (the plain loss) for a checkpoint.
+    grounding_weight: float | None = None
     # Train with the grounding system prompt (the policy then uses it too). None: yes for real
     # checkpoints; no for tiny, which learns from scratch (a constant prefix would cost ~35% of its compute).
     system_prompt: bool | None = None
@@ -95,6 +104,7 @@ class TrainOptions:
                               "epochs": self.epochs or (TINY_EPOCHS if tiny else PAPER_EPOCHS),
                               "downsample_empty": self.downsample_empty or (TINY_DOWNSAMPLE_EMPTY if tiny else 1),
                               "repeat_avoiding": self.repeat_avoiding or (TINY_REPEAT_AVOIDING if tiny else 1),
+                              "grounding_weight": self.grounding_weight or (TINY_GROUNDING_WEIGHT if tiny else 1.0),
                               "system_prompt": (not tiny) if self.system_prompt is None else self.system_prompt,
                               "vision_lr_scale": self.vision_lr_scale or (1.0 if tiny else 0.2),
                               "lr": self.lr or (TINY_LR if tiny and not lora else PAPER_LR),
@@ -103,6 +113,7 @@ class TrainOptions:
         checks = {"epochs": out.epochs > 0, "lr": out.lr > 0, "batch_size": out.batch_size >= 1,
                   "grad_accum": out.grad_accum >= 1, "downsample": out.downsample >= 1,
                   "downsample_empty": out.downsample_empty >= 1, "repeat_avoiding": out.repeat_avoiding >= 1,
+                  "grounding_weight": out.grounding_weight > 0,
                   "save_every": out.save_every >= 1, "manual": out.manual is None or out.manual >= 0,
                   "max_length": out.max_length is None or out.max_length > 0,
                   "stop_after": out.stop_after is None or out.stop_after >= 1}
@@ -287,6 +298,40 @@ def steps_per_epoch(n_samples: int, batch_size: int, grad_accum: int, processes:
     return max(1, math.ceil(micro / grad_accum))
 
 
+def grounding_token_weights(processor, vocab: int, weight: float):
+    """A (vocab,) tensor: ``weight`` for each token that is one whole grounding phrase, 1 elsewhere."""
+    import torch
+
+    from policy.prompts import grounding_phrases
+
+    tokenizer = getattr(processor, "tokenizer", processor)
+    weights = torch.ones(vocab)
+    for phrase in grounding_phrases():
+        for text in (" " + phrase, phrase):
+            ids = tokenizer(text, add_special_tokens=False)["input_ids"]
+            if len(ids) == 1 and ids[0] < vocab:
+                weights[ids[0]] = weight
+    return weights
+
+
+def weighted_token_loss(logits, labels, token_weights):
+    """The next-token cross-entropy averaged over the label tokens, each weighted by
+    ``token_weights[its id]``; with all weights 1 it is the causal LM loss Hugging Face computes
+    (labels aligned with the inputs, shifted here; ``IGNORE_INDEX`` marks what is not an answer)."""
+    import torch
+
+    from policy.batching import IGNORE_INDEX
+
+    target = labels[:, 1:]
+    logits = logits[:, :-1].float()
+    mask = target.ne(IGNORE_INDEX)
+    safe = target.clamp(min=0)
+    losses = torch.nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), safe.reshape(-1),
+                                               reduction="none").view_as(target)
+    weights = token_weights[safe] * mask
+    return (losses * weights).sum() / weights.sum()
+
+
 def _trainer_parts():
     """The Trainer subclass, sampler, collator and callback (defined here: transformers loads lazily)."""
     import torch
@@ -356,6 +401,7 @@ def _trainer_parts():
             # accumulated micro-batches): the same options give the same training as before.
             self.model_accepts_loss_kwargs = False
             self.micro, self.running, self.first_loss = 0, None, None
+            self.token_weights = None   # grounding_weight's per-token weights, made on the first step
 
         def _get_train_sampler(self, train_dataset=None):
             return EpochOrder(len(train_dataset if train_dataset is not None else self.train_dataset), self.opts.seed)
@@ -387,11 +433,22 @@ def _trainer_parts():
                 return (zero, None) if return_outputs else zero
             if "pixel_values" in inputs:
                 inputs = {**inputs, "pixel_values": inputs["pixel_values"].to(self.accelerator.unwrap_model(model).dtype)}
-            loss = super().compute_loss(model, inputs, return_outputs, num_items_in_batch)
+            if self.opts.grounding_weight != 1.0:
+                loss = self._weighted_loss(model, inputs, return_outputs)
+            else:
+                loss = super().compute_loss(model, inputs, return_outputs, num_items_in_batch)
             value = float((loss[0] if return_outputs else loss).detach())
             self.first_loss = value if self.first_loss is None else self.first_loss
             self.running = value if self.running is None else 0.9 * self.running + 0.1 * value
             return loss
+
+        def _weighted_loss(self, model, inputs, return_outputs):
+            outputs = model(**{k: v for k, v in inputs.items() if k != "labels"})
+            if self.token_weights is None:
+                self.token_weights = grounding_token_weights(self.data_collator.processor, outputs.logits.shape[-1],
+                                                             self.opts.grounding_weight)
+            loss = weighted_token_loss(outputs.logits, inputs["labels"], self.token_weights.to(outputs.logits.device))
+            return (loss, outputs) if return_outputs else loss
 
     class Progress(TrainerCallback):
         """The progress bar, train_log.jsonl, --stop-after and the run state in each checkpoint."""

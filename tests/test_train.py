@@ -290,3 +290,54 @@ def test_two_processes_train_data_parallel(dataset, tmp_path):
     assert [r["step"] for r in rows] == [1, 2, 3, 4, 5, 6] and rows[-1]["micro"] == 6
     assert json.loads((out / "autospatial_model.json").read_text())["steps"] == 6
     assert batch_loss(out, dataset) < batch_loss(out / "untrained", dataset)
+
+
+def test_grounding_weight_weighs_the_grounding_tokens_and_otherwise_is_the_models_own_loss(trained, dataset):
+    from transformers import AutoModelForImageTextToText, AutoProcessor
+
+    from policy.batching import IGNORE_INDEX, collate, encode
+    from policy.conversation import record_messages
+    from policy.images import load_rgb
+    from policy.train import grounding_token_weights, weighted_token_loss
+
+    out, _ = trained
+    processor = AutoProcessor.from_pretrained(out)
+    model = AutoModelForImageTextToText.from_pretrained(out)
+    records = json.loads((dataset / "llava.json").read_text())[:4]
+    batch = collate([encode(processor, record_messages(r), load_rgb(dataset / r["image"]), train=True)
+                     for r in records], processor.tokenizer.pad_token_id)
+    with torch.no_grad():
+        outputs = model(**batch)
+    vocab = outputs.logits.shape[-1]
+    weights = grounding_token_weights(processor, vocab, 5.0)
+    # the weighted answer tokens are exactly those that are one whole grounding phrase
+    from policy.prompts import grounding_phrases
+
+    phrases = set(grounding_phrases())
+    answer_tokens = batch["labels"][batch["labels"].ne(IGNORE_INDEX)].tolist()
+    weighted = {processor.tokenizer.decode([t]).strip() for t in answer_tokens if weights[t] == 5.0}
+    plain = {processor.tokenizer.decode([t]).strip() for t in answer_tokens if weights[t] == 1.0}
+    assert weighted and weighted <= phrases and not plain & phrases
+    # weights all 1: exactly the causal LM loss the model computes itself
+    ones = torch.ones(vocab)
+    assert float(weighted_token_loss(outputs.logits, batch["labels"], ones)) == pytest.approx(float(outputs.loss), rel=1e-5)
+    # weighted: a weighted mean over the label tokens, the grounding tokens counting five times
+    target, logits = batch["labels"][:, 1:], outputs.logits[:, :-1]
+    mask = target.ne(IGNORE_INDEX)
+    per_token = torch.nn.functional.cross_entropy(logits[mask], target[mask], reduction="none")
+    w = weights[target[mask]]
+    assert 0 < int((w == 5.0).sum()) < len(w)
+    expected = float((per_token * w).sum() / w.sum())
+    assert float(weighted_token_loss(outputs.logits, batch["labels"], weights)) == pytest.approx(expected, rel=1e-5)
+    assert expected != pytest.approx(float(outputs.loss), rel=1e-3)
+
+
+def test_the_grounding_weight_defaults_to_4_for_tiny_and_1_for_a_checkpoint(trained, dataset, tmp_path):
+    from policy.train import TrainOptions
+
+    out, _ = trained
+    assert json.loads((out / "autospatial_model.json").read_text())["options"]["grounding_weight"] == 4.0
+    checkpoint = TrainOptions(data=str(dataset), model=str(out), out=str(tmp_path / "m")).resolved()
+    assert checkpoint.grounding_weight == 1.0
+    with pytest.raises(ValueError, match="grounding_weight"):
+        options(dataset, tmp_path / "bad", grounding_weight=-2.0).resolved()
