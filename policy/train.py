@@ -77,7 +77,7 @@ class TrainOptions:
     auto_round2: bool = True
     # Loss weight of the answer tokens that are a phrase of the grounding vocabulary (zone,
     # distance bin, direction, prediction, interaction) against 1 for the rest. None: 4 for tiny,
-    # 1 (the plain loss) for a checkpoint.
+    # 1 (the plain loss) for a checkpoint. The loss logged and reported is then the weighted mean.
     grounding_weight: float | None = None
     # Train with the grounding system prompt (the policy then uses it too). None: yes for real
     # checkpoints; no for tiny, which learns from scratch (a constant prefix would cost ~35% of its compute).
