@@ -38,9 +38,9 @@ TINY = "tiny"
 PAPER_LR, PAPER_BATCH, PAPER_ACCUM = 2e-5, 8, 4
 TINY_LR, TINY_BATCH, TINY_ACCUM = 2e-3, 8, 1
 PAPER_EPOCHS, TINY_EPOCHS, TINY_DOWNSAMPLE_EMPTY, TINY_REPEAT_AVOIDING = 3.0, 5.0, 4, 3
-# The tiny model's answers are mostly template words it learns within the first epoch; a zone,
-# distance or direction token is one in about 40 answer tokens and is what it must read from the
-# image. Counted 4 times, the demo's seeds 1 and 3 scored 0.559 / 0.665 on their splits as trained
+# The tiny model's answers are mostly template words it learns within the first epoch; what it
+# must read from the image is in the grounding phrases, one answer token in 8 (a zone: one in 28,
+# the demo's seed-0 data). Counted 4 times, the demo's seeds 1 and 3 scored 0.559 / 0.665 on their splits as trained
 # instead of 0.521 / 0.642 (10 times: 0.657 on seed 3).
 TINY_GROUNDING_WEIGHT = 4.0
 AVOIDING = frozenset({"yield", "pass_behind", "pass_left", "pass_right", "slow_down"})

@@ -298,6 +298,7 @@ def test_grounding_weight_weighs_the_grounding_tokens_and_otherwise_is_the_model
     from policy.batching import IGNORE_INDEX, collate, encode
     from policy.conversation import record_messages
     from policy.images import load_rgb
+    from policy.prompts import grounding_phrases
     from policy.train import grounding_token_weights, weighted_token_loss
 
     out, _ = trained
@@ -311,8 +312,6 @@ def test_grounding_weight_weighs_the_grounding_tokens_and_otherwise_is_the_model
     vocab = outputs.logits.shape[-1]
     weights = grounding_token_weights(processor, vocab, 5.0)
     # the weighted answer tokens are exactly those that are one whole grounding phrase
-    from policy.prompts import grounding_phrases
-
     phrases = set(grounding_phrases())
     answer_tokens = batch["labels"][batch["labels"].ne(IGNORE_INDEX)].tolist()
     weighted = {processor.tokenizer.decode([t]).strip() for t in answer_tokens if weights[t] == 5.0}
