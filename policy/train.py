@@ -446,8 +446,8 @@ def _trainer_parts():
             outputs = model(**{k: v for k, v in inputs.items() if k != "labels"})
             if self.token_weights is None:
                 self.token_weights = grounding_token_weights(self.data_collator.processor, outputs.logits.shape[-1],
-                                                             self.opts.grounding_weight)
-            loss = weighted_token_loss(outputs.logits, inputs["labels"], self.token_weights.to(outputs.logits.device))
+                                                             self.opts.grounding_weight).to(outputs.logits.device)
+            loss = weighted_token_loss(outputs.logits, inputs["labels"], self.token_weights)
             return (loss, outputs) if return_outputs else loss
 
     class Progress(TrainerCallback):
