@@ -14,12 +14,17 @@ measured value:
 - the spatial keyword score on the held-out split >= 0.7, of the model as trained and of the final
   model (the demo's spatial/ and spatial-final/scores.json).
 
-    python bench/bench_closed_loop.py [--demo runs/demo] [--episodes 10] [--seed 1000] [--workers 2]
+    python bench/bench_closed_loop.py [--demo runs/demo ...] [--episodes 10] [--seed 1000] [--workers 2]
 
 The demo's own report uses 3 seeds per scene (9 episodes, one episode = 0.11); this is the
-larger sample for the same models. Episodes are deterministic: a rerun into the same --out
-reuses every finished episode of the same model files (a model trained or averaged again is run
-again).
+larger sample for the same models. Given several demo folders (demos of other --seed), it then
+pools them: the same targets over every folder's episodes (the spatial score over every folder's
+test records), and the final model against the control episode by episode (pairs of one folder,
+scene and seed) with the exact McNemar test on the pairs where they differ: one seed's 30
+episodes move a rate by 0.033 an episode, too little to tell two arms apart.
+
+Episodes are deterministic: a rerun into the same --out reuses every finished episode of the same
+model files (a model trained or averaged again is run again).
 """
 from __future__ import annotations
 
@@ -55,48 +60,38 @@ def models_of(demo: Path) -> tuple[list[tuple[str, Path]], str, dict, dict]:
     return found, names[curve["final"]], curve, plan
 
 
-def main() -> int:
-    from autospatial_common.args import csv_list, positive_int
-
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--demo", default="runs/demo", help="a finished demo folder, or a DAgger --out folder")
-    p.add_argument("--scenes", type=csv_list, default=["crossing", "overtaking", "frontal_approach"],
-                   help="comma list of scenes")
-    p.add_argument("--episodes", type=positive_int, default=10, help="held-out seeds per scene (default 10)")
-    p.add_argument("--seed", type=int, default=1000, help="first held-out seed (default 1000)")
-    p.add_argument("--workers", type=positive_int, default=2)
-    p.add_argument("--out", default=None, help="evaluation folder (default: DEMO/held-out)")
-    args = p.parse_args()
-
+def measure(demo: Path, args) -> dict:
+    """Evaluate every model of one demo folder on the held-out seeds, print its table and targets;
+    returns its rows, the final and control runs' episodes, the baselines' and the spatial scores."""
     from apps.dagger import BASELINES, DaggerPlan, final_reason, seeds_overlap
     from apps.dagger import format_value as fmt
     from apps.dagger import pooled_metrics as pooled
     from eval.runner import evaluate
     from policy.tiny import read_marker
 
-    demo = Path(args.demo)
     models, final_run, curve, plan = models_of(demo)
     first, validated = plan.get("validation_seed", 0), plan.get("validation_episodes", 0)
     if seeds_overlap(first, validated, args.seed, args.episodes):
         raise SystemExit(f"--seed {args.seed} --episodes {args.episodes}: these seeds overlap the validation seeds "
-                         f"{first}..{first + validated - 1} the models drove for validation")
-    scenes = args.scenes
-    root = Path(args.out) if args.out else demo / "held-out"
+                         f"{first}..{first + validated - 1} the models drove for validation ({demo})")
+    root = Path(args.out) / demo.name if args.out and len(args.demo) > 1 else \
+        Path(args.out) if args.out else demo / "held-out"
 
     def run(specs: list[str], folder: str) -> dict:
-        return evaluate(specs, scenes, args.episodes, args.seed, root / folder, workers=args.workers,
+        return evaluate(specs, args.scenes, args.episodes, args.seed, root / folder, workers=args.workers,
                         batch=DaggerPlan.batch)
 
     # one evaluation per model (their folders share the name "model"), the baselines once
     baselines = run(list(BASELINES), "baselines")
-    table = {}
+    table, episodes = {}, {}
     for name, path in models:
         print(f"\n{name}: {path}", flush=True)
         metrics = run([f"vlm:{path}"], name.replace(" ", "-"))
         table[name] = pooled(metrics, metrics["config"]["policy_names"][0])
+        episodes[name] = metrics["episodes"]
     steps = {name: int(read_marker(path).get("steps") or 0) for name, path in models}
     oracle, straight = (pooled(baselines, name) for name in BASELINES)
-    print(f"\nheld-out seeds {args.seed}-{args.seed + args.episodes - 1} of {', '.join(scenes)}: "
+    print(f"\n{demo}: held-out seeds {args.seed}-{args.seed + args.episodes - 1} of {', '.join(args.scenes)}: "
           f"{oracle['episodes']:.0f} episodes a row\n")
     print("| run | own training steps | success | collision | min distance (m) |\n|---|---|---|---|---|")
     for name, row in table.items():
@@ -108,26 +103,114 @@ def main() -> int:
     # curve.json files older than the rule chose on validation seeds when there were any
     rule = curve.get("rule", "validation" if validated else "last")
     print(f"\nfinal model: {final_run} ({final_reason(curve['final'], rule)})")
-    final, control = table[final_run], table["control"]
+    # the spatial answers of the model as trained, and of the final one: the target is that the
+    # driving data keeps them (older demo folders have only the first)
+    spatial = {}
+    for folder, model in (("spatial", "as trained"), ("spatial-final", final_run)):
+        scores = demo / folder / "scores.json"
+        if scores.exists():
+            spatial[model] = json.loads(scores.read_text(encoding="utf-8"))
+    print()
+    print_checks(final_run, table[final_run], table["control"], straight,
+                 {model: float(s["overall"]) for model, s in spatial.items()})
+    return {"final": final_run, "final_episodes": episodes[final_run], "control_episodes": episodes["control"],
+            "baselines": baselines["episodes"], "spatial": spatial}
+
+
+def print_checks(final_run: str, final: dict, control: dict, straight: dict, spatial: dict[str, float]) -> None:
+    """Each target, met or MISSED, with its value."""
     limit = straight["collision"] / 2
     better = final["success"] > control["success"] or final["collision"] < control["collision"]
     checks = [(f"{final_run}: success >= 0.70", final["success"] >= 0.7, f"{final['success']:.2f}"),
               (f"{final_run}: collision <= straight / 2 = {limit:.2f}", final["collision"] <= limit,
                f"{final['collision']:.2f}"),
               (f"{final_run} better than control", better,
-               f"success {final['success']:.2f} vs {control['success']:.2f}, "
-               f"collision {final['collision']:.2f} vs {control['collision']:.2f}")]
-    # the spatial answers of the model as trained, and of the final one: the target is that the
-    # driving data keeps them (older demo folders have only the first)
-    for folder, model in (("spatial", "as trained"), ("spatial-final", final_run)):
-        scores = demo / folder / "scores.json"
-        if scores.exists():
-            overall = float(json.loads(scores.read_text(encoding="utf-8"))["overall"])
-            checks.append((f"{model}: spatial keyword score on the held-out split >= 0.70", overall >= 0.7,
-                           f"{overall:.3f}"))
-    print()
+               (f"success {final['success']:.2f} vs {control['success']:.2f}, "
+                f"collision {final['collision']:.2f} vs {control['collision']:.2f}"))]
+    checks += [(f"{model}: spatial keyword score on the held-out split >= 0.70", overall >= 0.7, f"{overall:.3f}")
+               for model, overall in spatial.items()]
     for title, ok, value in checks:
         print(f"{'met   ' if ok else 'MISSED'} {title}: {value}")
+
+
+def rate(rows: list[dict], metric: str) -> float:
+    return sum(bool(r["metrics"][metric]) for r in rows) / len(rows)
+
+
+def paired_test(pairs: list[tuple[dict, dict]], metric: str) -> tuple[int, int, float]:
+    """(episodes where only the final model has ``metric``, where only the control has it, the exact
+    McNemar p-value of that split)."""
+    from eval.compare import mcnemar_exact
+
+    only_final = sum(1 for f, c in pairs if f["metrics"][metric] and not c["metrics"][metric])
+    only_control = sum(1 for f, c in pairs if c["metrics"][metric] and not f["metrics"][metric])
+    return only_final, only_control, mcnemar_exact(only_final, only_control)
+
+
+def pool(demos: list[Path], results: list[dict]) -> dict:
+    """The targets over every folder's episodes, and the final model against the control in pairs
+    (printed; returned as rates by run, pair count, paired tests by metric and spatial scores)."""
+    from apps.dagger import BASELINES
+
+    final = [r for res in results for r in res["final_episodes"]]
+    control = [r for res in results for r in res["control_episodes"]]
+    straight = [r for res in results for r in res["baselines"] if r["policy"] == BASELINES[1]]
+    oracle = [r for res in results for r in res["baselines"] if r["policy"] == BASELINES[0]]
+    pairs = []
+    for res in results:
+        by_key = {(r["scene"], int(r["seed"])): r for r in res["control_episodes"]}
+        pairs += [(r, by_key[(r["scene"], int(r["seed"]))]) for r in res["final_episodes"]
+                  if (r["scene"], int(r["seed"])) in by_key]
+    print(f"\n== pooled over {len(demos)} demo folders ({', '.join(str(d) for d in demos)}): "
+          f"{len(final)} episodes a row ==\n")
+    rates = {name: {m: rate(rows, m) for m in ("success", "collision")}
+             for name, rows in (("final", final), ("control", control), ("oracle", oracle), ("straight", straight))}
+    print("| run | success | collision |\n|---|---|---|")
+    for name, row in rates.items():
+        print(f"| {name} | {row['success']:.3f} | {row['collision']:.3f} |")
+    print(f"\nfinal vs control, {len(pairs)} episode pairs (same folder, scene and seed):")
+    tests = {m: paired_test(pairs, m) for m in ("success", "collision")}
+    for metric, (only_final, only_control, p) in tests.items():
+        print(f"  {metric}: the final model only in {only_final}, the control only in {only_control} "
+              f"(exact McNemar p = {p:.3f})")
+    # the spatial score over every folder's test records (each folder's overall is a mean per record)
+    spatial: dict[str, float] = {}
+    for model in ("as trained", "final"):
+        scores = [s for res in results
+                  for name, s in res["spatial"].items() if (name == "as trained") == (model == "as trained")]
+        if scores and len(scores) == len(results):
+            records = sum(int(s["records"]) for s in scores)
+            spatial[model] = sum(float(s["overall"]) * int(s["records"]) for s in scores) / records
+    print()
+    print_checks("final", rates["final"], rates["control"], rates["straight"], spatial)
+    return {"rates": rates, "pairs": len(pairs), "tests": tests, "spatial": spatial}
+
+
+def main() -> int:
+    from autospatial_common.args import csv_list, positive_int
+
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--demo", nargs="+", default=["runs/demo"],
+                   help="finished demo folders, or DAgger --out folders (several: each, then pooled)")
+    p.add_argument("--scenes", type=csv_list, default=["crossing", "overtaking", "frontal_approach"],
+                   help="comma list of scenes")
+    p.add_argument("--episodes", type=positive_int, default=10, help="held-out seeds per scene (default 10)")
+    p.add_argument("--seed", type=int, default=1000, help="first held-out seed (default 1000)")
+    p.add_argument("--workers", type=positive_int, default=2)
+    p.add_argument("--out", default=None,
+                   help="evaluation folder (default: DEMO/held-out; with several demos, OUT/<demo folder's name>)")
+    args = p.parse_args()
+
+    demos = [Path(d) for d in args.demo]
+    if len({d.resolve() for d in demos}) < len(demos):
+        raise SystemExit("--demo: a folder is given twice; its episodes would count twice in the pooled rows")
+    if args.out and len({d.name for d in demos}) < len(demos):
+        raise SystemExit("--out with several --demo folders of the same name: their evaluations would share a folder")
+    for demo in demos:   # every folder checked before the first evaluation
+        models_of(demo)
+    results = [measure(demo, args) for demo in demos]
+    if len(demos) > 1:
+        pool(demos, results)
     return 0
 
 
