@@ -60,16 +60,17 @@ def models_of(demo: Path) -> tuple[list[tuple[str, Path]], str, dict, dict]:
     return found, names[curve["final"]], curve, plan
 
 
-def measure(demo: Path, args) -> dict:
-    """Evaluate every model of one demo folder on the held-out seeds, print its table and targets;
-    returns its rows, the final and control runs' episodes, the baselines' and the spatial scores."""
+def measure(demo: Path, found: tuple, args) -> dict:
+    """Evaluate every model of one demo folder (``found``: its models_of) on the held-out seeds,
+    print its table and targets; returns the final and control runs' episodes, the baselines' and
+    the spatial scores by role ("as trained", "final")."""
     from apps.dagger import BASELINES, DaggerPlan, final_reason, seeds_overlap
     from apps.dagger import format_value as fmt
     from apps.dagger import pooled_metrics as pooled
     from eval.runner import evaluate
     from policy.tiny import read_marker
 
-    models, final_run, curve, plan = models_of(demo)
+    models, final_run, curve, plan = found
     first, validated = plan.get("validation_seed", 0), plan.get("validation_episodes", 0)
     if seeds_overlap(first, validated, args.seed, args.episodes):
         raise SystemExit(f"--seed {args.seed} --episodes {args.episodes}: these seeds overlap the validation seeds "
@@ -105,15 +106,13 @@ def measure(demo: Path, args) -> dict:
     print(f"\nfinal model: {final_run} ({final_reason(curve['final'], rule)})")
     # the spatial answers of the model as trained, and of the final one: the target is that the
     # driving data keeps them (older demo folders have only the first)
-    spatial = {}
-    for folder, model in (("spatial", "as trained"), ("spatial-final", final_run)):
-        scores = demo / folder / "scores.json"
-        if scores.exists():
-            spatial[model] = json.loads(scores.read_text(encoding="utf-8"))
+    spatial = {role: json.loads((demo / folder / "scores.json").read_text(encoding="utf-8"))
+               for folder, role in (("spatial", "as trained"), ("spatial-final", "final"))
+               if (demo / folder / "scores.json").exists()}
     print()
     print_checks(final_run, table[final_run], table["control"], straight,
-                 {model: float(s["overall"]) for model, s in spatial.items()})
-    return {"final": final_run, "final_episodes": episodes[final_run], "control_episodes": episodes["control"],
+                 {final_run if role == "final" else role: float(s["overall"]) for role, s in spatial.items()})
+    return {"final_episodes": episodes[final_run], "control_episodes": episodes["control"],
             "baselines": baselines["episodes"], "spatial": spatial}
 
 
@@ -133,10 +132,6 @@ def print_checks(final_run: str, final: dict, control: dict, straight: dict, spa
         print(f"{'met   ' if ok else 'MISSED'} {title}: {value}")
 
 
-def rate(rows: list[dict], metric: str) -> float:
-    return sum(bool(r["metrics"][metric]) for r in rows) / len(rows)
-
-
 def paired_test(pairs: list[tuple[dict, dict]], metric: str) -> tuple[int, int, float]:
     """(episodes where only the final model has ``metric``, where only the control has it, the exact
     McNemar p-value of that split)."""
@@ -151,20 +146,23 @@ def pool(demos: list[Path], results: list[dict]) -> dict:
     """The targets over every folder's episodes, and the final model against the control in pairs
     (printed; returned as rates by run, pair count, paired tests by metric and spatial scores)."""
     from apps.dagger import BASELINES
+    from apps.dagger import pooled_metrics as pooled
 
-    final = [r for res in results for r in res["final_episodes"]]
-    control = [r for res in results for r in res["control_episodes"]]
-    straight = [r for res in results for r in res["baselines"] if r["policy"] == BASELINES[1]]
-    oracle = [r for res in results for r in res["baselines"] if r["policy"] == BASELINES[0]]
+    def joined(field: str) -> dict:
+        return {"episodes": [r for res in results for r in res[field]]}
+
+    def key(row: dict) -> tuple[str, int]:
+        return row["scene"], int(row["seed"])
+
     pairs = []
-    for res in results:
-        by_key = {(r["scene"], int(r["seed"])): r for r in res["control_episodes"]}
-        pairs += [(r, by_key[(r["scene"], int(r["seed"]))]) for r in res["final_episodes"]
-                  if (r["scene"], int(r["seed"])) in by_key]
+    for res in results:   # within one folder: every folder drives the same held-out seeds
+        controls = {key(r): r for r in res["control_episodes"]}
+        pairs += [(r, controls[key(r)]) for r in res["final_episodes"] if key(r) in controls]
+    runs = {"final": pooled(joined("final_episodes")), "control": pooled(joined("control_episodes")),
+            **{name: pooled(joined("baselines"), name) for name in BASELINES}}
+    rates = {name: {m: row[m] for m in ("success", "collision")} for name, row in runs.items()}
     print(f"\n== pooled over {len(demos)} demo folders ({', '.join(str(d) for d in demos)}): "
-          f"{len(final)} episodes a row ==\n")
-    rates = {name: {m: rate(rows, m) for m in ("success", "collision")}
-             for name, rows in (("final", final), ("control", control), ("oracle", oracle), ("straight", straight))}
+          f"{runs['final']['episodes']:.0f} episodes a row ==\n")
     print("| run | success | collision |\n|---|---|---|")
     for name, row in rates.items():
         print(f"| {name} | {row['success']:.3f} | {row['collision']:.3f} |")
@@ -175,12 +173,11 @@ def pool(demos: list[Path], results: list[dict]) -> dict:
               f"(exact McNemar p = {p:.3f})")
     # the spatial score over every folder's test records (each folder's overall is a mean per record)
     spatial: dict[str, float] = {}
-    for model in ("as trained", "final"):
-        scores = [s for res in results
-                  for name, s in res["spatial"].items() if (name == "as trained") == (model == "as trained")]
-        if scores and len(scores) == len(results):
+    for role in ("as trained", "final"):
+        scores = [res["spatial"][role] for res in results if role in res["spatial"]]
+        if len(scores) == len(results):   # every folder has it
             records = sum(int(s["records"]) for s in scores)
-            spatial[model] = sum(float(s["overall"]) * int(s["records"]) for s in scores) / records
+            spatial[role] = sum(float(s["overall"]) * int(s["records"]) for s in scores) / records
     print()
     print_checks("final", rates["final"], rates["control"], rates["straight"], spatial)
     return {"rates": rates, "pairs": len(pairs), "tests": tests, "spatial": spatial}
@@ -206,9 +203,8 @@ def main() -> int:
         raise SystemExit("--demo: a folder is given twice; its episodes would count twice in the pooled rows")
     if args.out and len({d.name for d in demos}) < len(demos):
         raise SystemExit("--out with several --demo folders of the same name: their evaluations would share a folder")
-    for demo in demos:   # every folder checked before the first evaluation
-        models_of(demo)
-    results = [measure(demo, args) for demo in demos]
+    found = [models_of(demo) for demo in demos]   # every folder checked before the first evaluation
+    results = [measure(demo, models, args) for demo, models in zip(demos, found)]
     if len(demos) > 1:
         pool(demos, results)
     return 0

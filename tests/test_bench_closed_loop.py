@@ -22,7 +22,7 @@ def folder(final_ends: list[str], control_ends: list[str], spatial: dict[str, tu
     def rows(policy, ends):
         return [episode(policy, "crossing", 1000 + k, end) for k, end in enumerate(ends)]
 
-    return {"final": "average", "final_episodes": rows("vlm-model", final_ends),
+    return {"final_episodes": rows("vlm-model", final_ends),
             "control_episodes": rows("vlm-model", control_ends),
             "baselines": rows("oracle", ["goal"] * len(final_ends)) + rows("straight", ["collision"] * len(final_ends)),
             "spatial": {name: {"overall": overall, "records": records} for name, (overall, records) in spatial.items()}}
@@ -40,9 +40,9 @@ def test_paired_test_counts_the_pairs_where_only_one_arm_has_the_outcome():
 def test_pooling_pairs_episodes_only_within_their_own_folder(capsys):
     # both folders drive the same seeds: a pair across folders would compare different models
     first = folder(["goal", "goal", "goal"], ["collision", "goal", "goal"], {"as trained": (0.6, 100),
-                                                                            "average": (0.8, 100)})
+                                                                            "final": (0.8, 100)})
     second = folder(["collision", "goal", "goal"], ["goal", "goal", "timeout"], {"as trained": (0.9, 300),
-                                                                                "average": (0.7, 300)})
+                                                                                "final": (0.7, 300)})
     out = bench.pool([Path("a"), Path("b")], [first, second])
     assert out["pairs"] == 6
     assert out["rates"]["final"] == {"success": 5 / 6, "collision": 1 / 6}
