@@ -268,7 +268,7 @@ def retrain(start: Path, data: Path, out: Path, epochs: float, lr: float) -> dic
         return marker
     previous = read_marker(start).get("options") or {}
     keep = ("batch_size", "grad_accum", "lora", "system_prompt", "downsample_empty", "repeat_avoiding",
-            "grounding_weight", "max_length", "seed",
+            "grounding_weight", "action_weight", "max_length", "seed",
             "vision_lr_scale", "weight_decay", "warmup_ratio", "max_grad_norm")
     options = TrainOptions(data=str(data), model=str(start), out=str(out), epochs=epochs, lr=lr,
                            **{k: previous[k] for k in keep if k in previous})

@@ -2,7 +2,8 @@
 on 2 cores; --quick is the CI size).
 
     OUT/data/            a small simulated spatial VQA dataset (the oracle driving with DART noise),
-                         split train/test by episode
+                         split train/test by episode: the test side is episodes of every scene of
+                         their own, generated after the training episodes
     OUT/model/           the tiny VLM trained on it with `train`'s defaults (reused when already trained)
     OUT/spatial/         its answers to the test records and their keyword scores
     OUT/spatial-final/   the same for the final model (does the driving data keep the spatial answers?)
@@ -39,9 +40,13 @@ class DemoPlan:
     training and 2 the control arm; README)."""
 
     data_scenes: tuple[str, ...]
-    data_episodes: int
+    data_episodes: int                # training episodes per scene
     label_every: int
-    test_fraction: float
+    # held-out episodes per scene for the spatial score, generated after the training ones. A split
+    # by fraction held 4 episodes of 40, drawn at random: seed 2's had no crossing nor overtaking,
+    # seed 1's two frontal approaches, and its direction score was 0.41 where 15 fresh episodes
+    # scored 0.73 (README "Closed loop").
+    test_episodes: int
     epochs: float | None              # None: train's default (5 for the tiny model)
     # test records the spatial benchmark answers (None: the whole test split). The first 40 of an
     # earlier six-scene demo's split came from two standing_group episodes and scored 0.738 where
@@ -75,11 +80,11 @@ class DemoPlan:
 # scored the same spatially (0.612 with it, 0.606 without, seed 0). Two iterations of 3 episodes
 # at a full epoch added too little visited data to move the closed loop (0.53 / 0.37).
 FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walking_group", "frontal_approach"),
-                data_episodes=8, label_every=2, test_fraction=0.1, epochs=None, bench_records=None,
+                data_episodes=7, label_every=2, test_episodes=3, epochs=None, bench_records=None,
                 eval_scenes=("crossing", "overtaking", "frontal_approach"), eval_episodes=3, time_limit=None,
                 data_noise=0.3, dagger_iterations=3, dagger_episodes=6, dagger_epochs=0.5)
 # two iterations: the quick demo averages them as the full one does
-QUICK = DemoPlan(data_scenes=("crossing", "frontal_approach"), data_episodes=1, label_every=10, test_fraction=0.5,
+QUICK = DemoPlan(data_scenes=("crossing", "frontal_approach"), data_episodes=1, label_every=10, test_episodes=1,
                  epochs=1.0, bench_records=4, eval_scenes=("frontal_approach",), eval_episodes=1, time_limit=4.0,
                  downsample_empty=1, dagger_iterations=2, dagger_episodes=1, dagger_epochs=0.5)
 
@@ -115,8 +120,10 @@ def _check_plan(out: Path, plan: DemoPlan) -> None:
 
 
 def make_dataset(out: Path, plan: DemoPlan, workers: int) -> Path:
-    """Generate the dataset and tag a train/test split (episodes never straddle the split)."""
-    from apps.generate import generate_dataset
+    """Generate the dataset and tag a train/test split: the last ``plan.test_episodes`` episodes of
+    each scene are the test side (an episode's seed depends on its index alone, so the training
+    episodes are those a run of ``plan.data_episodes`` would make)."""
+    from apps.generate import episode_name, generate_dataset
     from labeler.tools import split_folder
 
     data = out / "data"
@@ -125,9 +132,12 @@ def make_dataset(out: Path, plan: DemoPlan, workers: int) -> Path:
         return data
     raw = out / "data-unsplit"
     shutil.rmtree(raw, ignore_errors=True)
-    generate_dataset(list(plan.data_scenes), plan.data_episodes, plan.seed, raw, workers=workers,
+    total = plan.data_episodes + plan.test_episodes
+    generate_dataset(list(plan.data_scenes), total, plan.seed, raw, workers=workers,
                      every=plan.label_every, image_size=plan.image_size, noise=plan.data_noise)
-    split_folder(raw, data, test_fraction=plan.test_fraction, seed=plan.seed)
+    held_out = {episode_name(scene, plan.seed, i) for scene in plan.data_scenes
+                for i in range(plan.data_episodes, total)}
+    split_folder(raw, data, test_episodes=held_out)
     shutil.rmtree(raw)
     return data
 

@@ -47,9 +47,14 @@ class EpisodeTask:
 
     @property
     def name(self) -> str:
-        from autospatial_sim.scene import scene_slug  # as evaluate's ids: replay/biwi_eth names no folder
+        return episode_name(self.scene, self.dataset_seed, self.index, self.prefix)
 
-        return f"{self.prefix}{scene_slug(self.scene)}-s{self.dataset_seed}-e{self.index}"
+
+def episode_name(scene: str, seed: int, index: int, prefix: str = "") -> str:
+    """The ``episode`` of episode ``index`` of ``scene`` in a dataset generated with ``seed``."""
+    from autospatial_sim.scene import scene_slug  # as evaluate's ids: replay/biwi_eth names no folder
+
+    return f"{prefix}{scene_slug(scene)}-s{seed}-e{index}"
 
 
 def episode_seed(seed: int, scene: str, index: int) -> int:

@@ -9,7 +9,7 @@ import os
 import random
 import shutil
 from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections.abc import Collection, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -177,16 +177,27 @@ def _tagged(record: Record, side: str) -> Record:
 
 
 def split_folder(folder: str | Path, out: str | Path, test_fraction: float = 0.1, seed: int = 0,
-                 separate: bool = False) -> dict[str, dict[str, Any]]:
+                 separate: bool = False, test_episodes: Collection[str] | None = None) -> dict[str, dict[str, Any]]:
     """Split a dataset folder. Default: one folder ``out`` with every record, each labels.jsonl
     entry tagged ``"split": "train" | "test"`` (what ``train`` and ``bench-spatial`` read).
     ``separate``: ``out/train`` and ``out/test``, each a complete dataset folder.
+    ``test_episodes``: exactly these episodes on the test side (``test_fraction`` and ``seed`` are
+    then not used); each must be in the folder, and some episode must stay on the train side.
     Returns the written manifests by side (``"all"`` for the tagged folder)."""
     manifest = check_complete(folder)
     sizes = Counter(r.label["episode"] for r in iter_records(folder, manifest))   # pass 1: bookkeeping only
-    test_eps = split_episodes(sizes, test_fraction, seed)
-    operation = {"operation": "split", "seed": seed, "test_fraction": test_fraction,
-                 "test_episodes": sorted(test_eps)}
+    if test_episodes is None:
+        test_eps = split_episodes(sizes, test_fraction, seed)
+        operation = {"operation": "split", "seed": seed, "test_fraction": test_fraction}
+    else:
+        test_eps = set(test_episodes)
+        absent = sorted(test_eps - set(sizes))
+        if absent or not test_eps or test_eps >= set(sizes):
+            why = (f"test episode(s) not in the folder: {', '.join(absent[:5])}" if absent
+                   else "the test side would be empty" if not test_eps else "no episode would be left to train on")
+            raise ValueError(f"cannot split {folder}: {why}")
+        operation = {"operation": "split", "rule": "given test episodes"}
+    operation["test_episodes"] = sorted(test_eps)
     out = Path(out)
 
     def side(r: Record) -> str:

@@ -28,7 +28,7 @@ def _train(args: argparse.Namespace) -> int:
         batch_size=args.batch_size, grad_accum=args.grad_accum, lora=args.lora, lora_r=args.lora_r,
         lora_alpha=args.lora_alpha, manual=args.manual, downsample=args.downsample,
         downsample_empty=args.downsample_empty, repeat_avoiding=args.repeat_avoiding,
-        grounding_weight=args.grounding_weight,
+        grounding_weight=args.grounding_weight, action_weight=args.action_weight,
         auto_round2=not args.no_auto_round2, system_prompt=args.system_prompt, max_length=args.max_length,
         save_every=args.save_every, seed=args.seed, device=args.device, resume=args.resume,
         stop_after=args.stop_after, tiny_config=tiny_config,
@@ -84,6 +84,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--grounding-weight", type=positive_float, default=None,
                    help="loss weight of the answer tokens that are a zone, distance, direction, prediction or "
                         "interaction phrase, against 1 for the rest (default: 4 tiny, 1 checkpoints)")
+    p.add_argument("--action-weight", type=positive_float, default=None,
+                   help="loss weight of the answer tokens that are an action phrase (the final action and the "
+                        "explanation's), against 1 for the rest (default: 4 tiny, 1 checkpoints)")
     p.add_argument("--no-auto-round2", action="store_true", help="drop the simulator's automatic round-2 turns")
     p.add_argument("--system-prompt", action=argparse.BooleanOptionalAction, default=None,
                    help="train with the grounding system prompt (default: on for checkpoints, off for tiny)")

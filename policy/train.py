@@ -43,6 +43,10 @@ PAPER_EPOCHS, TINY_EPOCHS, TINY_DOWNSAMPLE_EMPTY, TINY_REPEAT_AVOIDING = 3.0, 5.
 # the demo's seed-0 data). Counted 4 times, the demo's seeds 1 and 3 scored 0.559 / 0.665 on their splits as trained
 # instead of 0.521 / 0.642 (10 times: 0.657 on seed 3).
 TINY_GROUNDING_WEIGHT = 4.0
+# The final action is one token of an answer of about 150 (each action phrase is one token of the
+# tiny tokenizer), and the only one that says what the goal phrase of the question means for the
+# driving: counted like a grounding phrase, it keeps its share of the loss beside them.
+TINY_ACTION_WEIGHT = 4.0
 AVOIDING = frozenset({"yield", "pass_behind", "pass_left", "pass_right", "slow_down"})
 
 
@@ -79,6 +83,9 @@ class TrainOptions:
     # distance bin, direction, prediction, interaction) against 1 for the rest. None: 4 for tiny,
     # 1 (the plain loss) for a checkpoint. The loss logged and reported is then the weighted mean.
     grounding_weight: float | None = None
+    # Loss weight of the answer tokens that are an action phrase ("move slightly left at normal
+    # speed": the final action and the explanation's). None: 4 for tiny, 1 for a checkpoint.
+    action_weight: float | None = None
     # Train with the grounding system prompt (the policy then uses it too). None: yes for real
     # checkpoints; no for tiny, which learns from scratch (a constant prefix would cost ~35% of its compute).
     system_prompt: bool | None = None
@@ -105,6 +112,7 @@ class TrainOptions:
                               "downsample_empty": self.downsample_empty or (TINY_DOWNSAMPLE_EMPTY if tiny else 1),
                               "repeat_avoiding": self.repeat_avoiding or (TINY_REPEAT_AVOIDING if tiny else 1),
                               "grounding_weight": self.grounding_weight or (TINY_GROUNDING_WEIGHT if tiny else 1.0),
+                              "action_weight": self.action_weight or (TINY_ACTION_WEIGHT if tiny else 1.0),
                               "system_prompt": (not tiny) if self.system_prompt is None else self.system_prompt,
                               "vision_lr_scale": self.vision_lr_scale or (1.0 if tiny else 0.2),
                               "lr": self.lr or (TINY_LR if tiny and not lora else PAPER_LR),
@@ -113,7 +121,7 @@ class TrainOptions:
         checks = {"epochs": out.epochs > 0, "lr": out.lr > 0, "batch_size": out.batch_size >= 1,
                   "grad_accum": out.grad_accum >= 1, "downsample": out.downsample >= 1,
                   "downsample_empty": out.downsample_empty >= 1, "repeat_avoiding": out.repeat_avoiding >= 1,
-                  "grounding_weight": out.grounding_weight > 0,
+                  "grounding_weight": out.grounding_weight > 0, "action_weight": out.action_weight > 0,
                   "save_every": out.save_every >= 1, "manual": out.manual is None or out.manual >= 0,
                   "max_length": out.max_length is None or out.max_length > 0,
                   "stop_after": out.stop_after is None or out.stop_after >= 1}
@@ -298,19 +306,23 @@ def steps_per_epoch(n_samples: int, batch_size: int, grad_accum: int, processes:
     return max(1, math.ceil(micro / grad_accum))
 
 
-def grounding_token_weights(processor, vocab: int, weight: float):
-    """A (vocab,) tensor: ``weight`` for each token that is one whole grounding phrase, 1 elsewhere."""
+def answer_token_weights(processor, vocab: int, grounding: float, action: float = 1.0):
+    """A (vocab,) tensor: ``grounding`` for each token that is one whole grounding phrase,
+    ``action`` for each that is one whole action phrase, 1 elsewhere (a tokenizer that splits a
+    phrase into several tokens leaves them at 1)."""
     import torch
 
+    from policy.actions import ALL_ACTIONS
     from policy.prompts import grounding_phrases
 
     tokenizer = getattr(processor, "tokenizer", processor)
     weights = torch.ones(vocab)
-    for phrase in grounding_phrases():
-        for text in (" " + phrase, phrase):
-            ids = tokenizer(text, add_special_tokens=False)["input_ids"]
-            if len(ids) == 1 and ids[0] < vocab:
-                weights[ids[0]] = weight
+    for phrases, weight in ((grounding_phrases(), grounding), ([a.phrase() for a in ALL_ACTIONS], action)):
+        for phrase in phrases:
+            for text in (" " + phrase, phrase):
+                ids = tokenizer(text, add_special_tokens=False)["input_ids"]
+                if len(ids) == 1 and ids[0] < vocab:
+                    weights[ids[0]] = weight
     return weights
 
 
@@ -401,7 +413,7 @@ def _trainer_parts():
             # accumulated micro-batches): the same options give the same training as before.
             self.model_accepts_loss_kwargs = False
             self.micro, self.running, self.first_loss = 0, None, None
-            self.token_weights = None   # grounding_weight's per-token weights, made on the first step
+            self.token_weights = None   # grounding_/action_weight's per-token weights, made on the first step
 
         def _get_train_sampler(self, train_dataset=None):
             return EpochOrder(len(train_dataset if train_dataset is not None else self.train_dataset), self.opts.seed)
@@ -433,7 +445,7 @@ def _trainer_parts():
                 return (zero, None) if return_outputs else zero
             if "pixel_values" in inputs:
                 inputs = {**inputs, "pixel_values": inputs["pixel_values"].to(self.accelerator.unwrap_model(model).dtype)}
-            if self.opts.grounding_weight != 1.0:
+            if self.opts.grounding_weight != 1.0 or self.opts.action_weight != 1.0:
                 loss = self._weighted_loss(model, inputs, return_outputs)
             else:
                 loss = super().compute_loss(model, inputs, return_outputs, num_items_in_batch)
@@ -445,8 +457,9 @@ def _trainer_parts():
         def _weighted_loss(self, model, inputs, return_outputs):
             outputs = model(**{k: v for k, v in inputs.items() if k != "labels"})
             if self.token_weights is None:
-                self.token_weights = grounding_token_weights(self.data_collator.processor, outputs.logits.shape[-1],
-                                                             self.opts.grounding_weight).to(outputs.logits.device)
+                self.token_weights = answer_token_weights(self.data_collator.processor, outputs.logits.shape[-1],
+                                                          self.opts.grounding_weight,
+                                                          self.opts.action_weight).to(outputs.logits.device)
             loss = weighted_token_loss(outputs.logits, inputs["labels"], self.token_weights)
             return (loss, outputs) if return_outputs else loss
 

@@ -22,6 +22,10 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
 
     manifest = json.loads((paths["dataset"] / "manifest.json").read_text())
     assert manifest["counts"]["records"] > 0 and set(manifest["counts"]["split"]) == {"train", "test"}
+    # the test side is the episodes generated after the training ones, in every scene
+    sides = {(r.label["episode"], r.label["split"]) for r in load_dataset(paths["dataset"])[0]}
+    assert sides == {(f"{scene}-s0-e{i}", "train" if i < QUICK.data_episodes else "test")
+                     for scene in QUICK.data_scenes for i in range(QUICK.data_episodes + QUICK.test_episodes)}
     assert json.loads((paths["model"] / "autospatial_model.json").read_text())["trained"] is True
 
     scores = json.loads(paths["spatial scores"].read_text())

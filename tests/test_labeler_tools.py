@@ -67,6 +67,23 @@ def test_split_into_separate_folders(dataset, tmp_path):
     assert all((tmp_path / "sp" / "test" / r.label["image"]).is_file() for r in test)
 
 
+def test_split_with_given_test_episodes_puts_exactly_those_on_the_test_side(dataset, tmp_path):
+    records, _ = load_dataset(dataset)
+    episodes = sorted({r.label["episode"] for r in records})
+    held_out = set(episodes[-3:])
+    manifest = tools.split_folder(dataset, tmp_path / "given", test_episodes=held_out)["all"]
+    tagged, _ = load_dataset(tmp_path / "given")
+    assert [r.id for r in tagged] == [r.id for r in records]                     # every record, same order
+    assert all((r.label["split"] == "test") == (r.label["episode"] in held_out) for r in tagged)
+    assert manifest["derived"][-1]["test_episodes"] == sorted(held_out)
+    # refused before anything is written: an episode not in the folder, an empty test side, nothing to train on
+    for bad, message in (({episodes[0], "crossing-s9-e99"}, "crossing-s9-e99"), (set(), "empty"),
+                         (set(episodes), "left to train on")):
+        with pytest.raises(ValueError, match=message):
+            tools.split_folder(dataset, tmp_path / "bad", test_episodes=bad)
+        assert not (tmp_path / "bad").exists()
+
+
 def test_split_needs_two_episodes(tmp_path):
     build(tmp_path / "one", sequences=crowd_sequences(n_seq=1))
     assert run(["dataset", "split", str(tmp_path / "one"), "--out", str(tmp_path / "sp")]) == 2

@@ -292,51 +292,64 @@ def test_two_processes_train_data_parallel(dataset, tmp_path):
     assert batch_loss(out, dataset) < batch_loss(out / "untrained", dataset)
 
 
-def test_grounding_weight_weighs_the_grounding_tokens_and_otherwise_is_the_models_own_loss(trained, dataset):
+def test_answer_weights_weigh_grounding_and_action_tokens_and_otherwise_are_the_models_own_loss(dataset, tmp_path):
     from transformers import AutoModelForImageTextToText, AutoProcessor
 
+    from policy.actions import ALL_ACTIONS
     from policy.batching import IGNORE_INDEX, collate, encode
     from policy.conversation import record_messages
     from policy.images import load_rgb
     from policy.prompts import grounding_phrases
-    from policy.train import grounding_token_weights, weighted_token_loss
+    from policy.tiny import build_tiny_model
+    from policy.train import answer_token_weights, weighted_token_loss
 
-    out, _ = trained
+    # the tiny default vocabulary, where every action phrase is one token (SMALL's 400 split them)
+    records = json.loads((dataset / "llava.json").read_text())
+    out = build_tiny_model(tmp_path / "tiny", [t["value"] for r in records for t in r["conversations"]],
+                           TinyConfig(**{**SMALL, "vocab_size": TinyConfig().vocab_size}))
     processor = AutoProcessor.from_pretrained(out)
     model = AutoModelForImageTextToText.from_pretrained(out)
-    records = json.loads((dataset / "llava.json").read_text())[:4]
+    # records with a round 2: their answers hold a final action
+    records = [r for r in records if len(r["conversations"]) > 2][:4]
+    assert len(records) == 4
     batch = collate([encode(processor, record_messages(r), load_rgb(dataset / r["image"]), train=True)
                      for r in records], processor.tokenizer.pad_token_id)
     with torch.no_grad():
         outputs = model(**batch)
     vocab = outputs.logits.shape[-1]
-    weights = grounding_token_weights(processor, vocab, 5.0)
-    # the weighted answer tokens are exactly those that are one whole grounding phrase
-    phrases = set(grounding_phrases())
+    weights = answer_token_weights(processor, vocab, 5.0, 3.0)
+    # the weighted answer tokens are exactly those that are one whole grounding or action phrase
+    phrases, actions = set(grounding_phrases()), {a.phrase() for a in ALL_ACTIONS}
     answer_tokens = batch["labels"][batch["labels"].ne(IGNORE_INDEX)].tolist()
-    weighted = {processor.tokenizer.decode([t]).strip() for t in answer_tokens if weights[t] == 5.0}
-    plain = {processor.tokenizer.decode([t]).strip() for t in answer_tokens if weights[t] == 1.0}
-    assert weighted and weighted <= phrases and not plain & phrases
+
+    def texts(weight):
+        return {processor.tokenizer.decode([t]).strip() for t in answer_tokens if weights[t] == weight}
+
+    assert texts(5.0) and texts(5.0) <= phrases and not texts(1.0) & (phrases | actions)
+    assert texts(3.0) and texts(3.0) <= actions
     # weights all 1: exactly the causal LM loss the model computes itself
     ones = torch.ones(vocab)
     assert float(weighted_token_loss(outputs.logits, batch["labels"], ones)) == pytest.approx(float(outputs.loss), rel=1e-5)
-    # weighted: a weighted mean over the label tokens, the grounding tokens counting five times
+    # weighted: a weighted mean over the label tokens, grounding tokens counting five times, actions three
     target, logits = batch["labels"][:, 1:], outputs.logits[:, :-1]
     mask = target.ne(IGNORE_INDEX)
     per_token = torch.nn.functional.cross_entropy(logits[mask], target[mask], reduction="none")
     w = weights[target[mask]]
-    assert 0 < int((w == 5.0).sum()) < len(w)
+    assert 0 < int((w == 5.0).sum()) and 0 < int((w == 3.0).sum()) and int((w == 1.0).sum()) > 0
     expected = float((per_token * w).sum() / w.sum())
     assert float(weighted_token_loss(outputs.logits, batch["labels"], weights)) == pytest.approx(expected, rel=1e-5)
     assert expected != pytest.approx(float(outputs.loss), rel=1e-3)
 
 
-def test_the_grounding_weight_defaults_to_4_for_tiny_and_1_for_a_checkpoint(trained, dataset, tmp_path):
+def test_the_grounding_and_action_weights_default_to_4_for_tiny_and_1_for_a_checkpoint(trained, dataset, tmp_path):
     from policy.train import TrainOptions
 
     out, _ = trained
-    assert json.loads((out / "autospatial_model.json").read_text())["options"]["grounding_weight"] == 4.0
+    saved = json.loads((out / "autospatial_model.json").read_text())["options"]
+    assert saved["grounding_weight"] == 4.0 and saved["action_weight"] == 4.0
     checkpoint = TrainOptions(data=str(dataset), model=str(out), out=str(tmp_path / "m")).resolved()
-    assert checkpoint.grounding_weight == 1.0
+    assert checkpoint.grounding_weight == 1.0 and checkpoint.action_weight == 1.0
     with pytest.raises(ValueError, match="grounding_weight"):
         options(dataset, tmp_path / "bad", grounding_weight=-2.0).resolved()
+    with pytest.raises(ValueError, match="action_weight"):
+        options(dataset, tmp_path / "bad", action_weight=-1.0).resolved()
