@@ -45,7 +45,9 @@ PAPER_EPOCHS, TINY_EPOCHS, TINY_DOWNSAMPLE_EMPTY, TINY_REPEAT_AVOIDING = 3.0, 5.
 TINY_GROUNDING_WEIGHT = 4.0
 # The final action is one token of an answer of about 150 (each action phrase is one token of the
 # tiny tokenizer), and the only one that says what the goal phrase of the question means for the
-# driving: counted like a grounding phrase, it keeps its share of the loss beside them.
+# driving: counted like a grounding phrase, it keeps its share of the loss beside them. On the
+# demo's seed-1 data the model as trained then turns to a goal off to the side in 70 of 95 clear
+# records instead of 57 (teacher-forced); seeds 0-3 in closed loop: README "Closed loop".
 TINY_ACTION_WEIGHT = 4.0
 AVOIDING = frozenset({"yield", "pass_behind", "pass_left", "pass_right", "slow_down"})
 
