@@ -19,7 +19,7 @@ measured value:
 The demo's own report uses 3 seeds per scene (9 episodes, one episode = 0.11); this is the
 larger sample for the same models. Given several demo folders (demos of other --seed), it then
 pools them: the same targets over every folder's episodes (the spatial score over every folder's
-test records), and the final model against the control episode by episode (pairs of one folder,
+scored items), and the final model against the control episode by episode (pairs of one folder,
 scene and seed) with the exact McNemar test on the pairs where they differ: one seed's 30
 episodes move a rate by 0.033 an episode, too little to tell two arms apart.
 
@@ -171,13 +171,14 @@ def pool(demos: list[Path], results: list[dict]) -> dict:
     for metric, (only_final, only_control, p) in tests.items():
         print(f"  {metric}: the final model only in {only_final}, the control only in {only_control} "
               f"(exact McNemar p = {p:.3f})")
-    # the spatial score over every folder's test records (each folder's overall is a mean per record)
+    # the spatial score over every folder's scored items: a folder's overall is the mean of its
+    # items (one per marked pedestrian and aspect, eval.spatial), not of its records
     spatial: dict[str, float] = {}
     for role in ("as trained", "final"):
         scores = [res["spatial"][role] for res in results if role in res["spatial"]]
         if len(scores) == len(results):   # every folder has it
-            records = sum(int(s["records"]) for s in scores)
-            spatial[role] = sum(float(s["overall"]) * int(s["records"]) for s in scores) / records
+            items = sum(len(s["items"]) for s in scores)
+            spatial[role] = sum(float(s["overall"]) * len(s["items"]) for s in scores) / items
     print()
     print_checks("final", rates["final"], rates["control"], rates["straight"], spatial)
     return {"rates": rates, "pairs": len(pairs), "tests": tests, "spatial": spatial}

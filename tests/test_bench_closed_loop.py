@@ -25,7 +25,9 @@ def folder(final_ends: list[str], control_ends: list[str], spatial: dict[str, tu
     return {"final_episodes": rows("vlm-model", final_ends),
             "control_episodes": rows("vlm-model", control_ends),
             "baselines": rows("oracle", ["goal"] * len(final_ends)) + rows("straight", ["collision"] * len(final_ends)),
-            "spatial": {name: {"overall": overall, "records": records} for name, (overall, records) in spatial.items()}}
+            # the scorer's items (one per pedestrian and aspect); every folder with the same record count
+            "spatial": {name: {"overall": overall, "records": 50, "items": [{"score": overall}] * items}
+                        for name, (overall, items) in spatial.items()}}
 
 
 def test_paired_test_counts_the_pairs_where_only_one_arm_has_the_outcome():
@@ -52,7 +54,7 @@ def test_pooling_pairs_episodes_only_within_their_own_folder(capsys):
     # in folder 2's seed 1000
     assert out["tests"]["success"][:2] == (2, 1)
     assert out["tests"]["collision"][:2] == (1, 1)
-    # the spatial score weights each folder by its test records
+    # the spatial score weights each folder by its scored items, not its records
     assert out["spatial"] == {"as trained": pytest.approx((0.6 * 100 + 0.9 * 300) / 400),
                               "final": pytest.approx((0.8 * 100 + 0.7 * 300) / 400)}
     printed = capsys.readouterr().out
