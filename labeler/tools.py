@@ -192,10 +192,12 @@ def split_folder(folder: str | Path, out: str | Path, test_fraction: float = 0.1
     else:
         test_eps = set(test_episodes)
         absent = sorted(test_eps - set(sizes))
-        if absent or not test_eps or test_eps >= set(sizes):
-            why = (f"test episode(s) not in the folder: {', '.join(absent[:5])}" if absent
-                   else "the test side would be empty" if not test_eps else "no episode would be left to train on")
-            raise ValueError(f"cannot split {folder}: {why}")
+        if absent:
+            raise ValueError(f"cannot split {folder}: test episode(s) not in the folder: {', '.join(absent[:5])}")
+        if not test_eps:
+            raise ValueError(f"cannot split {folder}: the test side would be empty")
+        if test_eps == set(sizes):
+            raise ValueError(f"cannot split {folder}: no episode would be left to train on")
         operation = {"operation": "split", "rule": "given test episodes"}
     operation["test_episodes"] = sorted(test_eps)
     out = Path(out)
