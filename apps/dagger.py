@@ -2,9 +2,11 @@
 
 Every iteration i = 1..N:
 
-1. **Visit.** The current model drives in the simulator (EPISODES per scene, seeds of their own).
-   At each of its decisions the expert (the oracle planner) takes over with probability
-   beta_i = BETA * 0.5^(i-1), so the states drift from the expert's towards the model's own.
+1. **Visit.** The current model drives in the simulator (EPISODES per scene, seeds of their own;
+   also REHEARSE_EPISODES in each REHEARSE scene, never evaluated, so the retrained model keeps
+   what only those scenes show). At each of its decisions the expert (the oracle planner) takes
+   over with probability beta_i = BETA * 0.5^(i-1), so the states drift from the expert's
+   towards the model's own.
 2. **Label.** Every K-th visited state gets the expert's action and reason for that state, in
    the dataset's format (round 2 automatic), in OUT/iterI/visited/.
 3. **Aggregate.** OUT/iterI/data/ = the starting dataset + everything visited so far, each
@@ -44,6 +46,7 @@ import dataclasses
 import json
 import math
 import shutil
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -74,6 +77,13 @@ class DaggerPlan:
     scenes: tuple[str, ...] = ("crossing", "overtaking", "frontal_approach")
     iterations: int = 2
     episodes: int = 4           # visited episodes per scene and iteration
+    # Scenes of the starting data the model also drives in (and the expert labels) every iteration,
+    # rehearse_episodes each, never evaluated. Without them the aggregated data drifts to the
+    # evaluated scenes and the model forgets what only the others show: on the demo's seed 2 the
+    # direction score on standing_group (people standing still) went 0.68, 0.56, 0.31, 0.16 over
+    # three iterations, while the control arm, more epochs of the starting data, kept 0.72.
+    rehearse: tuple[str, ...] = ()
+    rehearse_episodes: int = 2
     beta: float = 0.5           # expert share of the decisions in iteration 1, halved each iteration
     every: int = 2              # label every K-th visited step
     epochs: float = 1.0         # retraining passes over the aggregated data, per iteration
@@ -123,6 +133,13 @@ class DaggerPlan:
             raise ValueError(f"lr_scale must be in (0, 1], got {self.lr_scale}")
         if not self.scenes:
             raise ValueError("give at least one scene")
+        if set(self.rehearse) & set(self.scenes):
+            raise ValueError(f"rehearse scene(s) {', '.join(sorted(set(self.rehearse) & set(self.scenes)))} are "
+                             "also evaluated scenes: a scene is either visited and evaluated or rehearsed")
+        if len(set(self.rehearse)) != len(self.rehearse):
+            raise ValueError(f"rehearse names a scene twice: {', '.join(self.rehearse)}")
+        if self.rehearse and self.rehearse_episodes < 1:
+            raise ValueError(f"rehearse_episodes must be >= 1 with rehearse scenes, got {self.rehearse_episodes}")
         try:
             check_backend(self.backend)
         except RuntimeError as err:  # Ray missing: a setting that cannot run, like the others here
@@ -131,6 +148,11 @@ class DaggerPlan:
 
     def beta_at(self, iteration: int) -> float:
         return self.beta * 0.5 ** (iteration - 1)
+
+    def visited(self) -> list[tuple[str, int]]:
+        """(scene, episodes) visited in every iteration: the evaluated scenes, then the rehearsed."""
+        return [(scene, self.episodes) for scene in self.scenes] + \
+               [(scene, self.rehearse_episodes) for scene in self.rehearse]
 
     def averaged(self) -> bool:
         """Whether the run averages its iterations' weights (from two iterations on)."""
@@ -182,7 +204,10 @@ def _check_plan(out: Path, plan: DaggerPlan) -> None:
     wanted = json.loads(json.dumps({k: v for k, v in asdict(plan).items() if k not in NEVER_CHANGE_RESULTS}))
     if path.exists():
         held = read_json(path, ValueError, "DAgger plan")
-        fixed = [k for k in wanted if k not in RESUMABLE_CHANGES and held.get(k) != wanted[k]]
+        # a plan written before a field existed ran with that field's default
+        defaults = json.loads(json.dumps({f.name: f.default for f in dataclasses.fields(DaggerPlan)
+                                          if f.default is not dataclasses.MISSING}))
+        fixed = [k for k in wanted if k not in RESUMABLE_CHANGES and held.get(k, defaults.get(k)) != wanted[k]]
         if fixed or set(held) - set(wanted):
             raise ValueError(f"{out} holds a DAgger run with other settings ({path}: "
                              f"{', '.join(fixed) or 'fields'} differ); use another --out or delete it")
@@ -222,7 +247,7 @@ def visit(plan: DaggerPlan, iteration: int, model: Path, folder: Path) -> Path:
                                    str(writer.out), plan.every, plan.seed, tuple(size) if size else None,
                                    config.to_dict(), str(model), max_steps(scene), prefix=f"dagger{iteration}-"),
                        beta)
-             for scene in plan.scenes for k in range(plan.episodes)]
+             for scene, episodes in plan.visited() for k in range(episodes)]
     entries = []
     with tqdm(total=len(tasks), desc=f"visit (beta {beta:.2f})", unit="episode") as bar:
         for records, entry in map_ordered(visit_episode, tasks, plan.workers, plan.backend,
@@ -234,7 +259,8 @@ def visit(plan: DaggerPlan, iteration: int, model: Path, folder: Path) -> Path:
             bar.set_postfix(records=len(writer.records), last=entry["outcome"])
     writer.finish(episodes=entries, frames={"labelled": len(writer.records), "damaged": 0},
                   configuration={"labeler": config.to_dict(),
-                                 "generate": {"scenes": list(plan.scenes), "episodes": plan.episodes,
+                                 "generate": {"scenes": [scene for scene, _ in plan.visited()], "episodes": plan.episodes,
+                                              **({"rehearse_episodes": plan.rehearse_episodes} if plan.rehearse else {}),
                                               "every": plan.every, "image_size": size,
                                               "policy": f"dagger: vlm:{model} with the oracle (beta {beta})",
                                               "round2": "automatic: ground-truth groups, oracle action and reason"}})
@@ -466,7 +492,7 @@ def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
     from policy.tiny import read_marker
 
     out = Path(plan.out)
-    for scene in plan.scenes:
+    for scene in (*plan.scenes, *plan.rehearse):
         load_scene(scene)            # a bad name fails here, before any work
     if not read_marker(plan.model).get("trained"):
         raise ValueError(f"--model {plan.model}: not a model trained by `autospatial-sim train` "
@@ -548,6 +574,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="DAgger folder: iterations, control, reference, curve")
     p.add_argument("--scenes", type=csv_list, default=list(DaggerPlan.scenes),
                    help=f"comma list of scenes to visit and evaluate (default: {','.join(DaggerPlan.scenes)})")
+    p.add_argument("--rehearse", type=_scene_list, default=None,
+                   help="comma list of scenes the model also drives in (and the expert labels) every iteration, "
+                        "never evaluated, so the retrained model keeps what only they show (default: the "
+                        "starting dataset's scenes that --scenes leaves out; 'none': no rehearsal)")
+    p.add_argument("--rehearse-episodes", type=positive_int, default=DaggerPlan.rehearse_episodes,
+                   help="visited episodes per rehearsed scene and iteration")
     p.add_argument("--iterations", type=positive_int, default=DaggerPlan.iterations, help="DAgger iterations")
     p.add_argument("--episodes", type=positive_int, default=DaggerPlan.episodes,
                    help="visited episodes per scene and iteration")
@@ -585,8 +617,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-limit", type=positive_float, default=None, help="seconds per episode (default: the scene's)")
 
 
+def _scene_list(text: str) -> list[str]:
+    return [] if text.strip().lower() == "none" else csv_list(text)
+
+
+def rehearse_scenes(data_scenes: Sequence[str], evaluated: Sequence[str]) -> tuple[str, ...]:
+    """The default rehearsal: the starting data's scenes that are not evaluated."""
+    return tuple(s for s in data_scenes if s not in evaluated)
+
+
+def default_rehearse(data: str | Path, evaluated: Sequence[str]) -> tuple[str, ...]:
+    """``rehearse_scenes`` of the scenes the starting dataset's manifest names (none for a dataset
+    whose manifest names no scenes: CODa, merged folders)."""
+    generate = (read_json(Path(data) / "manifest.json", ValueError, "dataset manifest").get("configuration")
+                or {}).get("generate") or {}
+    return rehearse_scenes([s for s in generate.get("scenes") or [] if isinstance(s, str)], evaluated)
+
+
 def main(args: argparse.Namespace) -> int:
+    rehearse = tuple(args.rehearse) if args.rehearse is not None else default_rehearse(args.data, args.scenes)
     plan = DaggerPlan(model=args.model, data=args.data, out=args.out, scenes=tuple(args.scenes),
+                      rehearse=rehearse, rehearse_episodes=args.rehearse_episodes,
                       iterations=args.iterations, episodes=args.episodes, beta=args.beta, every=args.every,
                       epochs=args.epochs, lr_scale=args.lr_scale, eval_episodes=args.eval_episodes,
                       eval_seed=args.eval_seed, final=args.final, validation_episodes=args.validation_episodes,

@@ -60,6 +60,8 @@ class DemoPlan:
     downsample_empty: int | None = None       # None: train's default (4 for the tiny model)
     dagger_iterations: int = 1
     dagger_episodes: int = 3          # visited episodes per scene and iteration
+    # visited episodes per iteration in each data scene DAgger does not evaluate (DaggerPlan.rehearse)
+    dagger_rehearse_episodes: int = 0
     dagger_epochs: float = 1.0        # retraining passes over the aggregated data
     eval_seed: int = 1000             # held-out seeds: never used by generate or the visits
     # per scene, on seeds of their own: every model drives them (apps.dagger); the final model is the
@@ -82,11 +84,11 @@ class DemoPlan:
 FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walking_group", "frontal_approach"),
                 data_episodes=7, label_every=2, test_episodes=3, epochs=None, bench_records=None,
                 eval_scenes=("crossing", "overtaking", "frontal_approach"), eval_episodes=3, time_limit=None,
-                data_noise=0.3, dagger_iterations=3, dagger_episodes=6, dagger_epochs=0.5)
+                data_noise=0.3, dagger_iterations=3, dagger_episodes=6, dagger_epochs=0.5, dagger_rehearse_episodes=2)
 # two iterations: the quick demo averages them as the full one does
 QUICK = DemoPlan(data_scenes=("crossing", "frontal_approach"), data_episodes=1, label_every=10, test_episodes=1,
                  epochs=1.0, bench_records=4, eval_scenes=("frontal_approach",), eval_episodes=1, time_limit=4.0,
-                 downsample_empty=1, dagger_iterations=2, dagger_episodes=1, dagger_epochs=0.5)
+                 downsample_empty=1, dagger_iterations=2, dagger_episodes=1, dagger_epochs=0.5, dagger_rehearse_episodes=1)
 
 
 class Stages:
@@ -173,9 +175,11 @@ def bench_model(folder: Path, model: Path, data: Path, plan: DemoPlan) -> dict[s
 
 def dagger_plan(out: Path, model: Path, data: Path, plan: DemoPlan, workers: int) -> "DaggerPlan":
     """The DAgger stage's plan (apps.dagger) from the trained model."""
-    from apps.dagger import DaggerPlan
+    from apps.dagger import DaggerPlan, rehearse_scenes
 
+    rehearse = rehearse_scenes(plan.data_scenes, plan.eval_scenes) if plan.dagger_rehearse_episodes else ()
     return DaggerPlan(model=str(model), data=str(data), out=str(out / "dagger"), scenes=plan.eval_scenes,
+                      rehearse=rehearse, rehearse_episodes=plan.dagger_rehearse_episodes or DaggerPlan.rehearse_episodes,
                       iterations=plan.dagger_iterations, episodes=plan.dagger_episodes, epochs=plan.dagger_epochs,
                       eval_episodes=plan.eval_episodes, eval_seed=plan.eval_seed,
                       validation_episodes=plan.validation_episodes, seed=plan.seed, workers=workers,

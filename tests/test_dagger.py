@@ -125,6 +125,54 @@ def test_plan_rejects_bad_values():
     assert DaggerPlan(model="m", data="d", out="o", iterations=1).stage_count() == 1 + 3 + 1
     assert DaggerPlan(model="m", data="d", out="o", iterations=2).stage_count() == 1 + 6 + 1 + 1
     assert DaggerPlan(model="m", data="d", out="o", iterations=2, validation_episodes=1).stage_count() == 1 + 6 + 1 + 1 + 4
+    # rehearsed scenes are visited (their own episode count), never evaluated, and never both
+    plan = DaggerPlan(model="m", data="d", out="o", scenes=("crossing",), episodes=3, rehearse=("standing_group",),
+                      rehearse_episodes=1)
+    assert plan.visited() == [("crossing", 3), ("standing_group", 1)]
+    with pytest.raises(ValueError, match="crossing are also evaluated scenes"):
+        DaggerPlan(model="m", data="d", out="o", scenes=("crossing",), rehearse=("crossing",))
+    with pytest.raises(ValueError, match="rehearse names a scene twice"):
+        DaggerPlan(model="m", data="d", out="o", rehearse=("walking_group", "walking_group"))
+    with pytest.raises(ValueError, match="rehearse_episodes must be >= 1"):
+        DaggerPlan(model="m", data="d", out="o", rehearse=("walking_group",), rehearse_episodes=0)
+
+
+def test_the_default_rehearsal_is_the_starting_datas_other_scenes(tmp_path):
+    from apps.dagger import default_rehearse
+
+    (tmp_path / "manifest.json").write_text(json.dumps({"configuration": {"generate": {
+        "scenes": ["crossing", "standing_group", "frontal_approach", "walking_group"]}}}))
+    assert default_rehearse(tmp_path, ["crossing", "frontal_approach"]) == ("standing_group", "walking_group")
+    (tmp_path / "manifest.json").write_text(json.dumps({"source": "coda"}))   # no scenes named: none
+    assert default_rehearse(tmp_path, ["crossing"]) == ()
+    # the command line: unset means that default, 'none' none, a list those scenes
+    import argparse
+
+    from apps.dagger import add_arguments
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    base = ["--model", "m", "--data", "d", "--out", "o"]
+    assert parser.parse_args(base).rehearse is None
+    assert parser.parse_args([*base, "--rehearse", "none"]).rehearse == []
+    assert parser.parse_args([*base, "--rehearse", "walking_group,standing_group"]).rehearse == [
+        "walking_group", "standing_group"]
+
+
+def test_a_plan_file_written_before_a_field_existed_holds_its_default(tmp_path):
+    """A DAgger folder of an earlier version (no rehearse fields in its plan) continues when the new
+    fields are at their defaults, and is refused when they are not."""
+    from apps.dagger import _check_plan
+
+    plan = DaggerPlan(model="m", data="d", out=str(tmp_path))
+    _check_plan(tmp_path, plan)
+    held = json.loads((tmp_path / "dagger-plan.json").read_text())
+    old = {k: v for k, v in held.items() if k not in ("rehearse", "rehearse_episodes")}
+    (tmp_path / "dagger-plan.json").write_text(json.dumps(old))
+    _check_plan(tmp_path, plan)
+    (tmp_path / "dagger-plan.json").write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="rehearse differ"):
+        _check_plan(tmp_path, DaggerPlan(model="m", data="d", out=str(tmp_path), rehearse=("walking_group",)))
 
 
 def row(run, success, collision, validated=True):

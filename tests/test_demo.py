@@ -67,7 +67,9 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     assert (out / "dagger" / "curve.png").stat().st_size > 0
     visited, _ = load_dataset(out / "dagger" / "iter1" / "visited")
     aggregated, _ = load_dataset(out / "dagger" / "iter1" / "data")
-    assert visited and all(r.id.startswith("dagger1-frontal_approach") for r in visited)
+    # the evaluated scene's episodes, then the rehearsed data scene's (QUICK: crossing), never evaluated
+    assert {r.id.split("-s")[0] for r in visited} == {"dagger1-frontal_approach", "dagger1-crossing"}
+    assert {r["scene"] for r in load_metrics(final_eval)["episodes"]} == {"frontal_approach"}
     tagged = [r for r in aggregated if r.label.get("dagger_iteration") == 1]
     assert [r.id for r in tagged] == [r.id for r in visited] and all(r.label["split"] == "train" for r in tagged)
     assert all("goal" in r.llava["conversations"][2]["value"] for r in visited)
