@@ -179,7 +179,7 @@ def dagger_plan(out: Path, model: Path, data: Path, plan: DemoPlan, workers: int
 
     rehearse = rehearse_scenes(plan.data_scenes, plan.eval_scenes) if plan.dagger_rehearse_episodes else ()
     return DaggerPlan(model=str(model), data=str(data), out=str(out / "dagger"), scenes=plan.eval_scenes,
-                      rehearse=rehearse, rehearse_episodes=plan.dagger_rehearse_episodes or DaggerPlan.rehearse_episodes,
+                      rehearse=rehearse, rehearse_episodes=plan.dagger_rehearse_episodes,
                       iterations=plan.dagger_iterations, episodes=plan.dagger_episodes, epochs=plan.dagger_epochs,
                       eval_episodes=plan.eval_episodes, eval_seed=plan.eval_seed,
                       validation_episodes=plan.validation_episodes, seed=plan.seed, workers=workers,
