@@ -36,6 +36,11 @@ class Encoded:
     def __len__(self) -> int:
         return int(self.input_ids.shape[0])
 
+    def nbytes(self) -> int:
+        """Memory held by its tensors."""
+        tensors = [self.input_ids, self.labels, *(self.image or {}).values(), *(self.tokens or {}).values()]
+        return sum(t.element_size() * t.nelement() for t in tensors if t is not None)
+
 
 def render(processor: Any, messages: Sequence[Mapping[str, Any]], add_generation_prompt: bool) -> str:
     return processor.apply_chat_template(list(messages), tokenize=False, add_generation_prompt=add_generation_prompt)

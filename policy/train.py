@@ -49,6 +49,10 @@ TINY_GROUNDING_WEIGHT = 4.0
 # demo's seed-1 data the model as trained then turns to a goal off to the side in 70 of 95 clear
 # records instead of 57 (teacher-forced); seeds 0-3 in closed loop: README "Closed loop".
 TINY_ACTION_WEIGHT = 4.0
+# The training collator's encoded records, kept for reuse across epochs: the tiny model's records
+# take ~0.3 MB each (a demo's DAgger data, 3,000 records: under 1 GB); a real checkpoint's
+# multi-view images take more, and past this budget they are simply encoded again.
+ENCODED_CACHE_BYTES = 2 * 1024**3
 AVOIDING = frozenset({"yield", "pass_behind", "pass_left", "pass_right", "slow_down"})
 
 
@@ -351,7 +355,7 @@ def _trainer_parts():
     import torch
     from transformers import Trainer, TrainerCallback
 
-    from policy.batching import IGNORE_INDEX, collate, encode
+    from policy.batching import IGNORE_INDEX, Encoded, collate, encode
     from policy.images import load_rgb
 
     class EpochOrder(torch.utils.data.Sampler):
@@ -388,16 +392,37 @@ def _trainer_parts():
         def __init__(self, processor, max_length: int, pad_id: int):
             self.processor, self.max_length, self.pad_id = processor, max_length, pad_id
             self.skipped: list[str] = []
+            # Encoding is deterministic (no augmentation), so each record is encoded once per run
+            # and reused every epoch (and by its repeats): a fifth of the tiny model's step time
+            # on 2 CPU cores. Kept within ENCODED_CACHE_BYTES; past it records are re-encoded.
+            self.cache: dict[str, Encoded | str] = {}
+            self.cached_bytes = 0
+
+        def _encoded(self, sample: Sample) -> Encoded | str:
+            """The record's encoding, or why it cannot be used (the error, as the skip list has it)."""
+            hit = self.cache.get(sample.id)
+            if hit is not None:
+                return hit
+            try:
+                image = load_rgb(sample.image_path) if sample.image_path else None
+                result: Encoded | str = encode(self.processor, sample.messages, image, train=True,
+                                               max_length=self.max_length, where=f"record {sample.id!r}")
+            except ValueError as err:
+                result = str(err)
+            size = result.nbytes() if isinstance(result, Encoded) else 0
+            if self.cached_bytes + size <= ENCODED_CACHE_BYTES:
+                self.cache[sample.id] = result
+                self.cached_bytes += size
+            return result
 
         def __call__(self, chosen: list[Sample]) -> dict[str, torch.Tensor]:
             encoded = []
             for sample in chosen:
-                try:
-                    image = load_rgb(sample.image_path) if sample.image_path else None
-                    encoded.append(encode(self.processor, sample.messages, image, train=True,
-                                          max_length=self.max_length, where=f"record {sample.id!r}"))
-                except ValueError as err:
-                    self.skipped.append(f"{sample.id}: {err}")
+                result = self._encoded(sample)
+                if isinstance(result, Encoded):
+                    encoded.append(result)
+                else:
+                    self.skipped.append(f"{sample.id}: {result}")
             if not encoded:
                 return {"input_ids": torch.full((1, 1), self.pad_id, dtype=torch.long),
                         "attention_mask": torch.ones((1, 1), dtype=torch.long),

@@ -255,6 +255,28 @@ def test_the_trained_model_marks_and_drives_with_its_datasets_rule(trained):
     assert "2 pedestrians are marked" in loose.prompt
 
 
+def test_each_record_is_encoded_once_per_run_and_reusing_it_changes_nothing(dataset, tmp_path, trained, monkeypatch):
+    """The collator keeps each record's encoding for the later epochs; without the cache (a zero
+    budget: every record encoded again each epoch) the run gives the same model, bit for bit."""
+    from safetensors.torch import load_file
+
+    import policy.batching
+    import policy.train
+    from policy.train import train
+
+    calls = []
+    real = policy.batching.encode
+    monkeypatch.setattr(policy.batching, "encode", lambda *a, **k: calls.append(k["where"]) or real(*a, **k))
+    train(options(dataset, tmp_path / "cached"), progress=False)
+    assert len(calls) == 20 and len(set(calls)) == 20     # 20 records, 2 epochs: each encoded once
+    calls.clear()
+    monkeypatch.setattr(policy.train, "ENCODED_CACHE_BYTES", 0)
+    train(options(dataset, tmp_path / "uncached"), progress=False)
+    assert len(calls) == 40 and len(set(calls)) == 20
+    models = [load_file(folder / "model.safetensors") for folder in (tmp_path / "cached", tmp_path / "uncached", trained[0])]
+    assert all(m.keys() == models[0].keys() and all(torch.equal(m[k], models[0][k]) for k in m) for m in models)
+
+
 def test_records_that_cannot_fit_are_skipped_and_counted(dataset, tmp_path):
     """max_length below the image tokens: every record is skipped (listed once per epoch), every
     micro-batch is empty, and the Trainer's steps leave the weights as they were."""
