@@ -38,12 +38,21 @@ positive_int = _checked("positive_int", int, lambda v: v >= 1, ">= 1")
 non_negative_int = _checked("non_negative_int", int, lambda v: v >= 0, ">= 0")
 positive_float = _checked("positive_float", float, lambda v: v > 0, "> 0")
 non_negative_float = _checked("non_negative_float", float, lambda v: v >= 0, ">= 0")
-port = _checked("port", int, lambda v: 1 <= v <= 65535, "a TCP port in [1, 65535]")
 fraction = _checked("fraction", float, lambda v: 0.0 <= v <= 1.0, "in [0, 1]")
 open_fraction = _checked("open_fraction", float, lambda v: 0.0 < v < 1.0, "in (0, 1), ends excluded")
 percent = _checked("percent", int, lambda v: 1 <= v <= 100, "in [1, 100]")
 field_of_view = _checked("field_of_view", float, lambda v: 10.0 <= v <= 170.0, "in [10, 170] degrees")
 port = _checked("port", int, lambda v: 0 <= v <= 65535, "a TCP port in [0, 65535] (0: any free port)")
+
+
+class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help`` shows each option's default, except empty ones (None, False) and those the
+    help text already states (options whose default depends on others say it in words)."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False) or "default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
 
 
 def csv_list(text: str) -> list[str]:

@@ -6,7 +6,8 @@ import math
 import sys
 from pathlib import Path
 
-from autospatial_common.args import field_of_view, fraction, open_fraction, percent, positive_float, positive_int
+from autospatial_common.args import (DefaultsHelpFormatter, field_of_view, fraction, open_fraction, percent,
+                                     positive_float, positive_int)
 
 
 def _pair(text: str) -> tuple[float, float]:
@@ -136,17 +137,8 @@ def dataset_command(args) -> int:
     return 0
 
 
-class _Help(argparse.ArgumentDefaultsHelpFormatter):
-    """Shows defaults, except empty ones and those the help text already states."""
-
-    def _get_help_string(self, action):
-        if action.default in (None, False) or "default" in (action.help or ""):
-            return action.help
-        return super()._get_help_string(action)
-
-
 def register(subparsers) -> None:
-    fmt = _Help
+    fmt = DefaultsHelpFormatter
     p = subparsers.add_parser(
         "label-coda", formatter_class=fmt, help="spatial VQA dataset from CODa sequences",
         description="Label CODa sequences (devkit layout, SPEC section 7) into a dataset folder: llava.json, "

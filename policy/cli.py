@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 
-from autospatial_common.args import non_negative_int, positive_float, positive_int
+from autospatial_common.args import DefaultsHelpFormatter, non_negative_int, positive_float, positive_int
 
 
 def _tiny_image_size(text: str) -> int:
@@ -52,7 +52,7 @@ def _train(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "train", help="fine-tune a VLM (or the tiny offline model) on a dataset folder",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
         description="Supervised fine-tuning on DIR/llava.json, loss on the assistant turns only. "
         "--model tiny builds tiny-llava-onevision (untrained test model) from the dataset's texts "
         "in OUT/untrained and trains all of it; a local checkpoint folder is fine-tuned with LoRA "
