@@ -81,6 +81,10 @@ class LabelFrames(RolloutHook):
             frame.reason = output.reason  # why the policy chose it: the round-2 explanation
         self.frames.append(frame)
 
+    def wants_camera(self, step: int) -> bool:
+        # the frames between feed the tracks' motion from their ground truth alone
+        return step % self.every == 0
+
 
 def run_episode(task: EpisodeTask) -> tuple[list, dict[str, Any]]:
     """One episode driven by ``task.policy`` (see :func:`label_episode`)."""

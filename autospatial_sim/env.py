@@ -53,6 +53,14 @@ class SocialNavEnv(gym.Env):
     **Episode end**: terminated on a collision (surface distance < 0 to a pedestrian or a wall) or
     on reaching the goal (within ``goal_tolerance``); truncated at the scene's time limit.
 
+    **Skipping the camera**: a caller that knows nobody will look at the next observation's
+    camera sets ``env.unwrapped.render_next = False`` before ``step``. That one observation is
+    then not rendered: its image is black, every box None and every visible fraction 0, as with
+    ``camera=False``; the rest is the same, and so is every later rendered frame (a frame's
+    per-frame draws, such as its sensor noise, are drawn anyway). The flag is True again after
+    every step and reset. :func:`~autospatial_sim.rollout.rollout` does this for steps where the
+    policy holds its action and no hook keeps the frame (a VLM looks at one step in five).
+
     **Tasks**: a scene's ``[task]`` other than "goal" (follow, lead, accompany, join_group), or
     one with via points, moves the goal with the task and adds ``info["task"]``
     (autospatial_sim/task.py); follow and accompany end (``goal_reached``) when the target person
@@ -108,6 +116,7 @@ class SocialNavEnv(gym.Env):
         self._robot_info = {"radius": r.radius, "goal_tolerance": r.goal_tolerance, **limits.to_info()}
         self._seed, self._episode = None, 0
         self._closed, self._needs_reset = False, True
+        self.render_next = True     # see "Skipping the camera"
         self._with_counterfactual = bool(crowd_without_robot)
         self.crowd_without_robot: Crowd | None = None
 
@@ -246,11 +255,15 @@ class SocialNavEnv(gym.Env):
         boxes: list = [None] * n
         visible = np.zeros(n)
         gestures = self.gestures
-        if self.world:
+        rendered = self.world is not None and self.render_next
+        self.render_next = True
+        if rendered:
             self.world.set_pedestrians(crowd.positions, crowd.facing, crowd.walked, crowd.moving,
                                        gestures.poses() if gestures is not None else None, self.t)
             self._image, boxes = self.world.render(T_wc)
             visible = self.world.visible_fractions(T_wc, crowd.positions)
+        elif self.world is not None:
+            self.world.skip_frame()
         radius = crowd.radius
         signs = gestures.labels() if gestures is not None else [None] * n
         pedestrians = [{"id": i, "position": p, "velocity": v, "bbox": b, "visible_fraction": f, "group": g,
@@ -284,7 +297,7 @@ class SocialNavEnv(gym.Env):
             info["task"] = self.task.info()
         c, s = math.cos(robot.yaw), math.sin(robot.yaw)
         dx, dy = self.goal[0] - robot.x, self.goal[1] - robot.y
-        obs = {"image": self._image if self.world else self._black,
+        obs = {"image": self._image if rendered else self._black,
                "goal": np.array([c * dx + s * dy, c * dy - s * dx], np.float32),
                "velocity": np.array([robot.v, robot.omega], np.float32)}
         return obs, info

@@ -76,6 +76,12 @@ class Augmenter:
             self._kernel = k / k.sum()
         self._rng = rng
 
+    def skip(self) -> None:
+        """A frame the env does not render still takes its noise draw, so the frames after it
+        are those of an env that rendered every step."""
+        if self._noise is not None:
+            self._rng.integers(0, NOISE_PAD, 2)
+
     def __call__(self, rgb: np.ndarray) -> np.ndarray:
         # the order light takes: blur in the optics and while moving, then the sensor's gain and
         # noise, then the compression

@@ -314,6 +314,12 @@ class WorldRenderer:
         boxes = _boxes(seg, self._first_uid, len(self.bodies)).tolist()
         return rgb, [box if box[0] >= 0 else None for box in boxes]
 
+    def skip_frame(self) -> None:
+        """A step whose frame is not rendered (env "Skipping the camera"): what a render draws
+        per frame is drawn anyway, so every later frame is as if this one had been rendered."""
+        if self._augment is not None:
+            self._augment.skip()
+
     def visible_fractions(self, T_world_camera: np.ndarray, positions: np.ndarray) -> np.ndarray:
         """Fraction of sample points on each body that are in the image and not hidden (see visibility)."""
         n = len(self.bodies)

@@ -10,12 +10,18 @@ A policy is anything with ``reset(seed=...)`` and ``act(observation, info)`` ret
 with a ``command`` attribute (the ``(v, omega)`` for ``env.step``): the simulator never imports
 the policy package.
 
+Rendering only what is looked at: an env with a ``render_next`` flag (``SocialNavEnv``, "Skipping
+the camera") renders the next observation only where the policy's ``wants_camera_next()`` or a
+hook's ``wants_camera(step)`` says it will be looked at. Either one missing counts as yes, so a
+policy or hook that does not say gets every frame; what it gets is never changed by the others.
+
 The loop, for hooks ``h``::
 
     observation, info = env.reset(seed)        -> h.on_reset(observation, info)
     repeat:
         output = policy.act(observation, info) -> h.on_act(observation, info, output)
         (stop here if max_steps env steps were taken: the decision is seen, never executed)
+        env.unwrapped.render_next = policy or a hook will look at the next camera image
         observation, ..., info = env.step(output.command)
                                                -> h.on_step(observation, info, output)
     until terminated or truncated              -> h.on_end(result)
@@ -68,6 +74,21 @@ class RolloutHook:
     def on_end(self, result: RolloutResult) -> None:
         """Once, when the episode is over (also after a ``max_steps`` cut)."""
 
+    def wants_camera(self, step: int) -> bool:
+        """Whether this hook looks at the camera image (or boxes) of the state after env step
+        ``step`` (``info["step"]``); every one by default. Hooks that keep only the ground truth
+        say no, and the env then skips rendering what nobody looks at."""
+        return True
+
+
+def wants_camera(policy: Any, hooks: Sequence[RolloutHook], step: int) -> bool:
+    """Whether the state after env step ``step`` must be rendered: the policy's next ``act`` or a
+    hook will look at its image. A policy without ``wants_camera_next`` always might."""
+    asks = getattr(policy, "wants_camera_next", None)
+    if asks is None or asks():
+        return True
+    return any(getattr(hook, "wants_camera", lambda _: True)(step) for hook in hooks)
+
 
 @dataclass(frozen=True)
 class RolloutResult:
@@ -103,6 +124,8 @@ class _Episode:
         if self.max_steps is not None and self.steps >= self.max_steps:
             return self._finish()
         env = self.env
+        if hasattr(env.unwrapped, "render_next"):
+            env.unwrapped.render_next = wants_camera(self.policy, self.hooks, self.steps + 1)
         self.observation, _, terminated, truncated, self.info = env.step(output.command)
         self.steps += 1
         for hook in self.hooks:

@@ -46,6 +46,9 @@ class TrajectoryRows(RolloutHook):
     def on_step(self, observation, info, output) -> None:
         self.rows.append(step_row(info, output))
 
+    def wants_camera(self, step: int) -> bool:   # the rows are ground truth only
+        return False
+
 
 def run_episode(job: EpisodeJob, root: str | Path, record: bool = False, policy: Any = None,
                 camera: bool | None = None) -> dict[str, Any]:

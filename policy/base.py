@@ -69,6 +69,9 @@ class Policy(ABC):
     """Base class: decision period, held action, controller. Subclasses implement :meth:`decide`."""
 
     name: str = "policy"
+    # Whether decide() looks at the camera image (and its boxes); the baselines read the ground
+    # truth only, and then the env need not render for them (autospatial_sim/rollout.py).
+    reads_camera: bool = True
 
     def __init__(self, decision_period: int = 1, limits: RobotLimits | Mapping[str, Any] | None = None) -> None:
         if int(decision_period) < 1:
@@ -107,6 +110,11 @@ class Policy(ABC):
             self.limits = RobotLimits.from_robot_info(info["robot"], self.limits)
             self.controller = ActionController(self.limits)
         return self._held is None or self._steps % self.decision_period == 0
+
+    def wants_camera_next(self) -> bool:
+        """Whether the next :meth:`act` may look at the camera: a policy that reads it does so
+        only when it decides (:meth:`due`), not while it holds its action."""
+        return self.reads_camera and (self._held is None or self._steps % self.decision_period == 0)
 
     def act(self, observation: Mapping[str, Any], info: Mapping[str, Any]) -> PolicyOutput:
         """Called every env step: decides every ``decision_period`` steps, else holds."""

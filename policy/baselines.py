@@ -52,6 +52,7 @@ class StraightPolicy(Policy):
     """Heads for the goal and ignores everyone: normal speed, slow within ``slow_radius`` of the goal."""
 
     name = "straight"
+    reads_camera = False
 
     def __init__(self, slow_radius: float = 1.0, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -128,6 +129,7 @@ class OraclePolicy(Policy):
     """
 
     name = "oracle"
+    reads_camera = False
 
     def __init__(self, planner: PlannerConfig | None = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -308,6 +310,7 @@ class SocialForcePolicy(Policy):
     """
 
     name = "sfm"
+    reads_camera = False
 
     def __init__(self, social_force: SocialForceConfig | None = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)

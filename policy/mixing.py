@@ -52,6 +52,9 @@ class ExpertMix:
         self._rng = np.random.default_rng([0 if seed is None else int(seed), 0xDA66E4])
         self._expert_drives = False
 
+    def wants_camera_next(self) -> bool:   # both are policy.base.Policy objects
+        return self.learner.wants_camera_next() or self.expert.wants_camera_next()
+
     def act(self, observation: Any, info: Any) -> Mixed:
         expert = self.expert.act(observation, info)
         learner = self.learner.act(observation, info)  # every step: it holds its decision in between
@@ -93,6 +96,9 @@ class NoisyExpert:
         self.expert.reset(seed=seed)
         self._rng = np.random.default_rng([0 if seed is None else int(seed), 0xDA27])
         self._steps, self._perturbed = 0, None
+
+    def wants_camera_next(self) -> bool:
+        return self.expert.wants_camera_next()
 
     def act(self, observation: Any, info: Any) -> Mixed:
         expert = self.expert.act(observation, info)
