@@ -105,8 +105,8 @@ class DaggerPlan:
     seed: int = 0
     workers: int = 1
     time_limit: float | None = None
-    # evaluation episodes of the model run this many at a time in lockstep, their decisions one
-    # batched generate (eval/runner.py); never changes results (greedy decoding), only the time
+    # visited and evaluation episodes of the model run this many at a time in lockstep, their
+    # decisions one batched generate (eval/runner.py); never changes results (greedy decoding), only the time
     batch: int = 5
     backend: str = "local"      # where episodes run (autospatial_common/pool.py); never changes results
     address: str | None = None
@@ -174,19 +174,35 @@ class VisitTask:
 _LEARNERS: dict[str, Any] = {}  # one model per worker process, reset per episode
 
 
-def visit_episode(task: VisitTask) -> tuple[list, dict[str, Any]]:
-    """One visited episode, labelled with the expert (a worker-pool task)."""
-    from apps.generate import label_episode
+def visit_episodes(tasks: Sequence[VisitTask]) -> list[tuple[list, dict[str, Any]]]:
+    """Visited episodes of one learner, in lockstep (its decisions one batch; each episode as if
+    run alone), labelled with the expert (a worker-pool task)."""
+    from apps.generate import label_episodes
     from policy import make_policy
-    from policy.mixing import ExpertMix
+    from policy.base import lanes
+    from policy.mixing import ExpertMix, act_mixed
 
-    model = task.episode.policy
+    model = tasks[0].episode.policy
+    if any(task.episode.policy != model for task in tasks):
+        raise ValueError("episodes visited in lockstep must share their learner")
     if model not in _LEARNERS:
         _LEARNERS.clear()
         _LEARNERS[model] = make_policy(f"vlm:{model}")
-    mix = ExpertMix(_LEARNERS[model], make_policy("oracle"), task.beta)
-    records, entry = label_episode(task.episode, mix)
-    return records, {**entry, "beta": task.beta}
+    mixes = [ExpertMix(learner, make_policy("oracle"), task.beta)
+             for learner, task in zip(lanes(_LEARNERS[model], len(tasks)), tasks)]
+    results = label_episodes([task.episode for task in tasks], mixes, act=act_mixed)
+    return [(records, {**entry, "beta": task.beta}) for task, (records, entry) in zip(tasks, results)]
+
+
+def lockstep_visits(tasks: Sequence[VisitTask], batch: int) -> list[list[VisitTask]]:
+    """Consecutive visits ``batch`` at a time, each group with one cut (``max_steps``)."""
+    groups: list[list[VisitTask]] = []
+    for task in tasks:
+        if groups and len(groups[-1]) < batch and groups[-1][0].episode.max_steps == task.episode.max_steps:
+            groups[-1].append(task)
+        else:
+            groups.append([task])
+    return groups
 
 
 # Settings a run may change when it is started again in the same folder. Where and how many at a
@@ -250,13 +266,14 @@ def visit(plan: DaggerPlan, iteration: int, model: Path, folder: Path) -> Path:
              for scene, episodes in plan.visited() for k in range(episodes)]
     entries = []
     with tqdm(total=len(tasks), desc=f"visit (beta {beta:.2f})", unit="episode") as bar:
-        for records, entry in map_ordered(visit_episode, tasks, plan.workers, plan.backend,
-                                          name=lambda t: f"episode {t.episode.name}", address=plan.address,
-                                          gpu=True):
-            writer.extend(records)
-            entries.append(entry)
-            bar.update()
-            bar.set_postfix(records=len(writer.records), last=entry["outcome"])
+        for group in map_ordered(visit_episodes, lockstep_visits(tasks, plan.batch), plan.workers, plan.backend,
+                                 name=lambda g: "episode(s) " + ", ".join(t.episode.name for t in g),
+                                 address=plan.address, gpu=True):
+            for records, entry in group:
+                writer.extend(records)
+                entries.append(entry)
+                bar.update()
+                bar.set_postfix(records=len(writer.records), last=entry["outcome"])
     writer.finish(episodes=entries, frames={"labelled": len(writer.records), "damaged": 0},
                   configuration={"labeler": config.to_dict(),
                                  "generate": {"scenes": [scene for scene, _ in plan.visited()], "episodes": plan.episodes,
@@ -611,7 +628,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the visited episodes and the mixing")
     p.add_argument("--workers", type=positive_int, default=1, help="worker processes (results do not depend on it)")
     p.add_argument("--batch", type=positive_int, default=DaggerPlan.batch,
-                   help=f"evaluation episodes of the model run in lockstep per worker, their decisions batched "
+                   help=f"visited and evaluation episodes of the model run in lockstep per worker, their decisions batched "
                         f"(default {DaggerPlan.batch}; results do not depend on it)")
     add_backend_arguments(p)
     p.add_argument("--time-limit", type=positive_float, default=None, help="seconds per episode (default: the scene's)")

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 import zlib
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -99,26 +100,44 @@ def label_episode(task: EpisodeTask, policy: Any) -> tuple[list, dict[str, Any]]
     """One episode of ``policy``: simulate, label every ``task.every`` steps with the action and
     reason in the policy's output, write its images; returns its records (in frame order) and its
     manifest entry."""
+    return label_episodes([task], [policy])[0]
+
+
+def label_episodes(tasks: Sequence[EpisodeTask], policies: Sequence[Any],
+                   act: Callable[..., Sequence[Any]] | None = None) -> list[tuple[list, dict[str, Any]]]:
+    """:func:`label_episode` of each ``(tasks[k], policies[k])``; more than one run in lockstep
+    (``rollout_lockstep``), ``act`` taking their decisions together (e.g. one batch for a model's).
+    Each episode's records are those of running it alone."""
     from autospatial_sim import make_env
     from autospatial_sim.camera import CameraConfig
-    from autospatial_sim.rollout import rollout
+    from autospatial_sim.rollout import rollout, rollout_lockstep
     from labeler.config import LabelerConfig
     from labeler.model import SequenceData
     from labeler.pipeline import RunReport, records_of_sequence
 
-    camera = CameraConfig(width=task.image_size[0], height=task.image_size[1]) if task.image_size else True
-    env = make_env(task.scene, camera=camera)
-    frames = LabelFrames(task.every)
+    if len({task.max_steps for task in tasks}) > 1:
+        raise ValueError("episodes labelled in lockstep must share their max_steps")
+    envs, hooks = [], [[LabelFrames(task.every)] for task in tasks]
     try:
-        result = rollout(env, policy, task.env_seed, [frames], max_steps=task.max_steps)
+        for task in tasks:
+            camera = CameraConfig(width=task.image_size[0], height=task.image_size[1]) if task.image_size else True
+            envs.append(make_env(task.scene, camera=camera))
+        if len(tasks) == 1:
+            results = [rollout(envs[0], policies[0], tasks[0].env_seed, hooks[0], max_steps=tasks[0].max_steps)]
+        else:
+            results = rollout_lockstep(envs, policies, [task.env_seed for task in tasks], hooks,
+                                       max_steps=tasks[0].max_steps, **({"act": act} if act else {}))
     finally:
-        env.close()
-    sequence = SequenceData(task.name, "simulator", frames.frames)
-    records = records_of_sequence(sequence, LabelerConfig.from_dict(task.labeler), task.dataset_seed,
-                                  out_dir=Path(task.out), report=RunReport())
-    entry = {"episode": task.name, "scene": task.scene, "env_seed": task.env_seed, "steps": result.steps,
-             "outcome": str(result.outcome), "records": len(records)}
-    return records, entry
+        for env in envs:
+            env.close()
+    out = []
+    for task, result, (frames,) in zip(tasks, results, hooks):
+        sequence = SequenceData(task.name, "simulator", frames.frames)
+        records = records_of_sequence(sequence, LabelerConfig.from_dict(task.labeler), task.dataset_seed,
+                                      out_dir=Path(task.out), report=RunReport())
+        out.append((records, {"episode": task.name, "scene": task.scene, "env_seed": task.env_seed,
+                              "steps": result.steps, "outcome": str(result.outcome), "records": len(records)}))
+    return out
 
 
 def generate_dataset(scenes: list[str] | str, episodes: int, seed: int, out: str | Path, workers: int = 1,

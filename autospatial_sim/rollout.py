@@ -124,8 +124,9 @@ class _Episode:
         if self.max_steps is not None and self.steps >= self.max_steps:
             return self._finish()
         env = self.env
-        if hasattr(env.unwrapped, "render_next"):
-            env.unwrapped.render_next = wants_camera(self.policy, self.hooks, self.steps + 1)
+        base = getattr(env, "unwrapped", env)   # a duck-typed env may have no wrapper chain
+        if hasattr(base, "render_next"):
+            base.render_next = wants_camera(self.policy, self.hooks, self.steps + 1)
         self.observation, _, terminated, truncated, self.info = env.step(output.command)
         self.steps += 1
         for hook in self.hooks:

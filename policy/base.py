@@ -109,12 +109,15 @@ class Policy(ABC):
         if self._steps == 0 and self._limits_from_info and isinstance(info.get("robot"), Mapping):
             self.limits = RobotLimits.from_robot_info(info["robot"], self.limits)
             self.controller = ActionController(self.limits)
+        return self._decision_due()
+
+    def _decision_due(self) -> bool:
         return self._held is None or self._steps % self.decision_period == 0
 
     def wants_camera_next(self) -> bool:
         """Whether the next :meth:`act` may look at the camera: a policy that reads it does so
         only when it decides (:meth:`due`), not while it holds its action."""
-        return self.reads_camera and (self._held is None or self._steps % self.decision_period == 0)
+        return self.reads_camera and self._decision_due()
 
     def act(self, observation: Mapping[str, Any], info: Mapping[str, Any]) -> PolicyOutput:
         """Called every env step: decides every ``decision_period`` steps, else holds."""

@@ -13,13 +13,14 @@ label. They differ in whose mistakes move the robot off the expert's course:
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from policy.actions import HEADINGS, Action
-from policy.base import VLM_DECISION_PERIOD
+from policy.base import VLM_DECISION_PERIOD, act_batch
 
 NOISE_TURNS = (-2, -1, 1, 2)   # heading steps of a perturbation (HEADINGS order: - is to the left)
 
@@ -57,11 +58,24 @@ class ExpertMix:
 
     def act(self, observation: Any, info: Any) -> Mixed:
         expert = self.expert.act(observation, info)
-        learner = self.learner.act(observation, info)  # every step: it holds its decision in between
+        return self.mix(expert, self.learner.act(observation, info))  # every step: it holds its decision in between
+
+    def mix(self, expert: Any, learner: Any) -> Mixed:
+        """This step's driver, from the expert's and the learner's outputs for the same state."""
         if learner.decided:
             self._expert_drives = bool(self._rng.random() < self.beta)
         driver = expert if self._expert_drives else learner
         return Mixed(driver.command, expert.action, expert.reason, learner.decision_time_s, self._expert_drives)
+
+
+def act_mixed(mixes: Sequence[ExpertMix], observations: Sequence[Any], infos: Sequence[Any]) -> list[Mixed]:
+    """One step of lockstep episodes driven by ``ExpertMix`` drivers (``rollout_lockstep``'s
+    ``act``): each expert acts on its own, the learners (``policy.base.lanes`` of one model)
+    together through ``act_batch``, their decisions one batch; each episode's steps are those
+    of running it alone."""
+    experts = [m.expert.act(o, i) for m, o, i in zip(mixes, observations, infos)]
+    learners = act_batch([m.learner for m in mixes], observations, infos)
+    return [m.mix(e, learner) for m, e, learner in zip(mixes, experts, learners)]
 
 
 def turned(action: Action, draw: float) -> Action:
@@ -114,4 +128,4 @@ class NoisyExpert:
         return Mixed(command, expert.action, expert.reason, expert.decision_time_s, self._perturbed is None)
 
 
-__all__ = ["ExpertMix", "Mixed", "NoisyExpert", "turned"]
+__all__ = ["ExpertMix", "Mixed", "NoisyExpert", "act_mixed", "turned"]

@@ -1,6 +1,8 @@
 """The mixed drivers (DAgger's expert mix, DART's noisy expert): who drives, who labels, and the
 aggregated dataset's tags."""
+import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -254,3 +256,63 @@ def test_generate_with_noise_labels_the_states_off_the_experts_course(tmp_path):
     assert [r.label["goal"] for r in records] != [r.label["goal"] for r in plain]
     with pytest.raises(ValueError, match="noise must be in"):
         generate_dataset(["crossing"], out=tmp_path / "bad", noise=1.5, **small)
+
+
+def test_visited_episodes_in_lockstep_are_those_visited_one_by_one(tmp_path):
+    """The demo visits 5 episodes at a time per worker, the learner's decisions one batch: each
+    episode's records, images and manifest entry are those of visiting it alone."""
+    from apps.dagger import VisitTask, lockstep_visits, visit_episodes
+    from apps.generate import EpisodeTask
+    from labeler.config import LabelerConfig
+    from policy.tiny import TinyConfig, build_tiny_model
+
+    small = TinyConfig(image_size=32, patch_size=8, vision_hidden=16, vision_layers=1, vision_heads=2, text_hidden=32,
+                       text_layers=1, text_heads=2, text_kv_heads=1, text_intermediate=64, vocab_size=400)
+    model = str(build_tiny_model(tmp_path / "tiny", config=small))
+
+    def tasks(out):
+        (tmp_path / out / "images").mkdir(parents=True)
+        return [VisitTask(EpisodeTask(scene, k, 40 + k, str(tmp_path / out), 3, 0, (64, 48), LabelerConfig().to_dict(),
+                                      model, 7, prefix="dagger1-"), 0.5)
+                for k, scene in enumerate(["crossing", "frontal_approach", "crossing"])]
+
+    together = visit_episodes(tasks("together"))
+    alone = [visit_episodes([task])[0] for task in tasks("alone")]
+    assert [entry for _, entry in together] == [entry for _, entry in alone]
+    assert sum(len(records) for records, _ in together) == 3 * 3     # 8 states, labelled every 3rd
+    for (records, _), (records_alone, _) in zip(together, alone):
+        assert [(r.llava, r.label) for r in records] == [(r.llava, r.label) for r in records_alone]
+    images = sorted(p.name for p in (tmp_path / "together" / "images").iterdir())
+    assert images == sorted(p.name for p in (tmp_path / "alone" / "images").iterdir()) and len(images) == 9
+    assert all((tmp_path / "together" / "images" / n).read_bytes() == (tmp_path / "alone" / "images" / n).read_bytes()
+               for n in images)
+    # groups of at most `batch`, never across a change of cut
+    cut = tasks("cut")
+    cut[2] = VisitTask(dataclasses.replace(cut[2].episode, max_steps=5), 0.5)
+    assert [len(g) for g in lockstep_visits(cut, 2)] == [2, 1] and [len(g) for g in lockstep_visits(cut, 5)] == [2, 1]
+
+
+def test_lockstep_mixed_drivers_each_drive_their_own_episode():
+    """act_mixed with learners that move (straight lanes): each episode's states and labels are
+    those of driving it alone, so no learner's output reaches another episode."""
+    from apps.generate import EpisodeTask, label_episodes
+    from labeler.config import LabelerConfig
+    from policy.base import lanes
+    from policy.mixing import act_mixed
+
+    def task(k, scene, out):
+        return EpisodeTask(scene, k, 7 + k, out, 4, 0, (64, 48), LabelerConfig().to_dict(), "straight", 30)
+
+    def mixes(n):
+        return [ExpertMix(learner, make_policy("oracle"), 0.5)
+                for learner in lanes(make_policy("straight", decision_period=5), n)]
+
+    import tempfile
+    with tempfile.TemporaryDirectory() as a, tempfile.TemporaryDirectory() as b:
+        for folder in (a, b):
+            (Path(folder) / "images").mkdir()
+        scenes = ["crossing", "frontal_approach", "overtaking"]
+        together = label_episodes([task(k, s, a) for k, s in enumerate(scenes)], mixes(3), act=act_mixed)
+        alone = [label_episodes([task(k, s, b)], mixes(1))[0] for k, s in enumerate(scenes)]
+    assert [e for _, e in together] == [e for _, e in alone]
+    assert [[(r.llava, r.label) for r in rs] for rs, _ in together] == [[(r.llava, r.label) for r in rs] for rs, _ in alone]
