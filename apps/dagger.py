@@ -55,7 +55,7 @@ import numpy as np
 
 from autospatial_common.args import csv_list, fraction, non_negative_int, positive_float, positive_int
 from autospatial_common.files import read_json, write_json
-from autospatial_common.pool import add_backend_arguments, check_address, check_backend
+from autospatial_common.pool import add_backend_arguments, check_address, check_backend, consecutive_groups
 
 CURVE_METRICS = ("success", "collision", "min_distance_m")
 BASELINES = ("oracle", "straight")   # the reference lines of every evaluation
@@ -195,14 +195,8 @@ def visit_episodes(tasks: Sequence[VisitTask]) -> list[tuple[list, dict[str, Any
 
 
 def lockstep_visits(tasks: Sequence[VisitTask], batch: int) -> list[list[VisitTask]]:
-    """Consecutive visits ``batch`` at a time, each group with one cut (``max_steps``)."""
-    groups: list[list[VisitTask]] = []
-    for task in tasks:
-        if groups and len(groups[-1]) < batch and groups[-1][0].episode.max_steps == task.episode.max_steps:
-            groups[-1].append(task)
-        else:
-            groups.append([task])
-    return groups
+    """Consecutive visits ``batch`` at a time, each group with one learner and one cut (``max_steps``)."""
+    return consecutive_groups(tasks, batch, key=lambda task: (task.episode.policy, task.episode.max_steps))
 
 
 # Settings a run may change when it is started again in the same folder. Where and how many at a

@@ -70,6 +70,18 @@ def add_backend_arguments(parser: argparse.ArgumentParser) -> None:
                              "--head` there, or ray://HOST:10001); default: start a local Ray")
 
 
+def consecutive_groups(items: Sequence[T], size: int, key: Callable[[T], Any]) -> list[list[T]]:
+    """``items`` in order, cut into groups of at most ``size`` consecutive items with equal
+    ``key``: the lockstep batches of one pool task each (``evaluate --batch``, DAgger's visits)."""
+    groups: list[list[T]] = []
+    for item in items:
+        if groups and len(groups[-1]) < size and key(groups[-1][0]) == key(item):
+            groups[-1].append(item)
+        else:
+            groups.append([item])
+    return groups
+
+
 def map_ordered(fn: Callable[[T], R], tasks: Sequence[T], workers: int = 1, backend: str = "local",
                 name: Callable[[T], str] = str, address: str | None = None,
                 gpu: bool | Callable[[T], bool] = False) -> Iterator[R]:

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from autospatial_common.files import FolderLock
-from autospatial_common.pool import check_address, check_backend, map_ordered
+from autospatial_common.pool import check_address, check_backend, consecutive_groups, map_ordered
 from autospatial_sim.rollout import RolloutHook, rollout, rollout_lockstep
 from eval.results import EpisodeJob, EvalFolder, EvaluationError, episode_row, plan_episodes
 from eval.trajectory import EpisodeSpec, step_row, write_trajectory
@@ -119,13 +119,7 @@ def _run_jobs(task: tuple[list[EpisodeJob], str, bool]) -> list[dict[str, Any]]:
 
 def lockstep_groups(jobs: Sequence[EpisodeJob], batch: int) -> list[list[EpisodeJob]]:
     """Consecutive jobs of the same policy, ``batch`` at a time (a policy's episodes in plan order)."""
-    groups: list[list[EpisodeJob]] = []
-    for job in jobs:
-        if groups and groups[-1][0].policy == job.policy and len(groups[-1]) < batch:
-            groups[-1].append(job)
-        else:
-            groups.append([job])
-    return groups
+    return consecutive_groups(jobs, batch, key=lambda job: job.policy)
 
 
 def evaluate(policies: Sequence[str], scenes: Sequence[str], episodes: int, seed: int, out: str | Path,
