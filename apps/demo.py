@@ -1,4 +1,4 @@
-"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (15-17 minutes
+"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (13.5-17 minutes
 on 2 cores; --quick is the CI size).
 
     OUT/data/            a small simulated spatial VQA dataset (the oracle driving with DART noise),
@@ -36,7 +36,7 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class DemoPlan:
-    """Sizes of every stage (the full demo: 15-17 minutes on 2 cores, 3 of them the first
+    """Sizes of every stage (the full demo: 13.5-17 minutes on 2 cores, 3 of them the first
     training and 2 the control arm; README)."""
 
     data_scenes: tuple[str, ...]
@@ -70,7 +70,7 @@ class DemoPlan:
     seed: int = 0
 
 
-# the full demo (15-17 minutes on 2 cores, README); `train` runs with its defaults. Three DAgger
+# the full demo (13.5-17 minutes on 2 cores, README); `train` runs with its defaults. Three DAgger
 # iterations of 6 visited episodes per scene at half an epoch each; the final model is the average
 # of the three iterations' weights (apps/dagger.py; README "Closed loop" and
 # bench/bench_closed_loop.py: seeds 0-3 on 30 held-out episodes). The pick among the models on 3
