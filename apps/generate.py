@@ -110,7 +110,7 @@ def label_episodes(tasks: Sequence[EpisodeTask], policies: Sequence[Any],
     Each episode's records are those of running it alone."""
     from autospatial_sim import make_env
     from autospatial_sim.camera import CameraConfig
-    from autospatial_sim.rollout import rollout, rollout_lockstep
+    from autospatial_sim.rollout import rollout_lockstep
     from labeler.config import LabelerConfig
     from labeler.model import SequenceData
     from labeler.pipeline import RunReport, records_of_sequence
@@ -122,11 +122,9 @@ def label_episodes(tasks: Sequence[EpisodeTask], policies: Sequence[Any],
         for task in tasks:
             camera = CameraConfig(width=task.image_size[0], height=task.image_size[1]) if task.image_size else True
             envs.append(make_env(task.scene, camera=camera))
-        if len(tasks) == 1:
-            results = [rollout(envs[0], policies[0], tasks[0].env_seed, hooks[0], max_steps=tasks[0].max_steps)]
-        else:
-            results = rollout_lockstep(envs, policies, [task.env_seed for task in tasks], hooks,
-                                       max_steps=tasks[0].max_steps, **({"act": act} if act else {}))
+        # one episode in lockstep is exactly rollout(...) of it
+        results = rollout_lockstep(envs, policies, [task.env_seed for task in tasks], hooks,
+                                   max_steps=tasks[0].max_steps, **({"act": act} if act else {}))
     finally:
         for env in envs:
             env.close()
