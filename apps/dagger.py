@@ -55,7 +55,8 @@ import numpy as np
 
 from autospatial_common.args import csv_list, fraction, non_negative_int, positive_float, positive_int
 from autospatial_common.files import read_json, write_json
-from autospatial_common.pool import add_backend_arguments, check_address, check_backend, consecutive_groups
+from autospatial_common.pool import (add_backend_arguments, check_address, check_backend, consecutive_groups,
+                                     kept_workers)
 
 CURVE_METRICS = ("success", "collision", "min_distance_m")
 BASELINES = ("oracle", "straight")   # the reference lines of every evaluation
@@ -495,6 +496,7 @@ def write_curve(out: Path, rows: list[dict[str, Any]], reference: dict[str, dict
     return path
 
 
+@kept_workers()   # every visit and evaluation of the run shares the same workers, started once
 def run_dagger(plan: DaggerPlan, stages: Any = None) -> dict[str, Any]:
     """Run (or finish) every iteration, the control arm and the curve; returns the curve rows."""
     from apps.demo import Stages

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from autospatial_common.files import write_json
+from autospatial_common.pool import kept_workers
 
 if TYPE_CHECKING:
     from apps.dagger import DaggerPlan
@@ -269,14 +270,16 @@ def run_demo(out: str | Path = "runs/demo", quick: bool = False, workers: int = 
     data_dir, model_dir = out / "data", out / "model"
     dagger_stage = dagger_plan(out, model_dir, data_dir, plan, workers)
     stages = Stages(3 + dagger_stage.stage_count() + 2)
-    data = stages.run("generating the spatial VQA dataset", lambda: make_dataset(out, plan, workers))
-    model = stages.run("training the tiny VLM", lambda: train_model(out, data, plan, retrain))
-    spatial = stages.run("spatial benchmark (keyword score)", lambda: bench_model(out / "spatial", model, data, plan))
-    final_run, final = run_aggregation(dagger_stage, stages)
-    final_spatial = stages.run("spatial benchmark of the final model",
-                               lambda: bench_model(out / "spatial-final", final, data, plan))
-    recording = stages.run("recording one episode of the final model for Rerun",
-                           lambda: record_one(out, final, final_run, plan))
+    with kept_workers():   # the stages' episodes share two workers, started once
+        data = stages.run("generating the spatial VQA dataset", lambda: make_dataset(out, plan, workers))
+        model = stages.run("training the tiny VLM", lambda: train_model(out, data, plan, retrain))
+        spatial = stages.run("spatial benchmark (keyword score)",
+                             lambda: bench_model(out / "spatial", model, data, plan))
+        final_run, final = run_aggregation(dagger_stage, stages)
+        final_spatial = stages.run("spatial benchmark of the final model",
+                                   lambda: bench_model(out / "spatial-final", final, data, plan))
+        recording = stages.run("recording one episode of the final model for Rerun",
+                               lambda: record_one(out, final, final_run, plan))
     dagger = out / "dagger"
     last_eval = dagger / final_run / "eval"
     paths = {"dataset": data, "model": model, "final model": final, "spatial scores": out / "spatial" / "scores.json",

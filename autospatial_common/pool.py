@@ -8,6 +8,10 @@ Backends: ``local`` (processes of this machine, spawned, so no renderer or torch
 shared with a forked child) and ``ray`` (Ray tasks on a local or existing cluster), behind the one
 seam :func:`map_ordered`.
 
+Stages of one run (the demo, ``dagger``) keep their local workers between calls inside
+:func:`kept_workers`: a spawned worker spends about 7 s importing torch, transformers and the
+renderer before its first task, which ten stages would otherwise pay ten times.
+
 Ray: without ``address`` a local Ray with ``workers`` CPUs is started for the call and shut down
 after it (or the Ray this process already started is used); ``address`` joins an existing cluster
 (``"auto"``, ``"HOST:6379"`` after ``ray start --head`` there, or ``"ray://HOST:10001"``). Every task
@@ -24,6 +28,8 @@ import multiprocessing
 import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -102,21 +108,63 @@ def map_ordered(fn: Callable[[T], R], tasks: Sequence[T], workers: int = 1, back
         yield from _map_local(fn, tasks, workers, name)
 
 
-def _map_local(fn, tasks, workers, name) -> Iterator[Any]:
-    threads = max(1, (os.cpu_count() or 1) // workers)
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_init_worker, initargs=(threads,)) as pool:
-        futures: list[Future] = [pool.submit(fn, task) for task in tasks]
-        try:
-            for task, future in zip(tasks, futures):
-                try:
-                    result = future.result()
-                except Exception as err:
-                    raise TaskError(f"{name(task)} failed: {err}") from err
-                yield result
-        except BaseException:
+# Inside kept_workers(): the open local pools, by number of workers (None: outside it).
+_kept: dict[int, ProcessPoolExecutor] | None = None
+
+
+@contextmanager
+def kept_workers() -> Iterator[None]:
+    """Within this block, local worker processes outlive a :func:`map_ordered` call: the next call
+    with as many workers reuses them, and they are shut down when the block ends. Tasks depend on
+    their own arguments only (a worker already runs many tasks of one call), so reuse never changes
+    a result. A call that fails shuts its workers down, and so does a call that finds a kept
+    worker dead (killed while idle); the next call, or that one, starts new ones. Nested blocks
+    share the outermost one's workers."""
+    global _kept
+    if _kept is not None:
+        yield
+        return
+    _kept = {}
+    try:
+        yield
+    finally:
+        pools, _kept = _kept, None
+        for pool in pools.values():
             pool.shutdown(wait=True, cancel_futures=True)
-            raise
+
+
+def _new_pool(workers: int) -> ProcessPoolExecutor:
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_init_worker, initargs=(threads,))
+
+
+def _map_local(fn, tasks, workers, name) -> Iterator[Any]:
+    kept = _kept
+    pool = kept.pop(workers, None) if kept is not None else None   # in use: no other call takes it
+    try:
+        futures: list[Future] = [pool.submit(fn, task) for task in tasks] if pool is not None else []
+    except BrokenProcessPool:   # a kept worker died while idle (killed, out of memory): start anew
+        pool.shutdown(wait=True, cancel_futures=True)
+        pool = None
+    if pool is None:
+        pool = _new_pool(workers)
+        futures = [pool.submit(fn, task) for task in tasks]
+    try:
+        for task, future in zip(tasks, futures):
+            try:
+                result = future.result()
+            except Exception as err:
+                raise TaskError(f"{name(task)} failed: {err}") from err
+            yield result
+    except BaseException:
+        # a failed or abandoned call: its queued tasks must not run into the next call's results
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    if kept is not None and kept is _kept and workers not in kept:
+        kept[workers] = pool    # back for the next call of the block
+    else:
+        pool.shutdown(wait=True)
 
 
 def _call(fn, task):

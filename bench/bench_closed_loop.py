@@ -205,7 +205,10 @@ def main() -> int:
     if args.out and len({d.name for d in demos}) < len(demos):
         raise SystemExit("--out with several --demo folders of the same name: their evaluations would share a folder")
     found = [models_of(demo) for demo in demos]   # every folder checked before the first evaluation
-    results = [measure(demo, models, args) for demo, models in zip(demos, found)]
+    from autospatial_common.pool import kept_workers
+
+    with kept_workers():   # every evaluation of every folder on the same workers, started once
+        results = [measure(demo, models, args) for demo, models in zip(demos, found)]
     if len(demos) > 1:
         pool(demos, results)
     return 0
