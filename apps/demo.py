@@ -71,8 +71,10 @@ class DemoPlan:
     seed: int = 0
 
 
-# the full demo (13.5-17 minutes on 2 cores, README); `train` runs with its defaults. Three DAgger
-# iterations of 6 visited episodes per scene at half an epoch each; the final model is the average
+# the full demo (11.5-14 minutes on 2 cores, README); `train` runs with its defaults. Three DAgger
+# iterations of 9 visited episodes per scene at half an epoch each (6 tied the control arm over
+# seeds 0-3, 0.78 / 0.17 against 0.80 / 0.19; 9 beat it on every seed, pooled 0.84 / 0.09 against
+# 0.73 / 0.24, README "Closed loop"); the final model is the average
 # of the three iterations' weights (apps/dagger.py; README "Closed loop" and
 # bench/bench_closed_loop.py: seeds 0-3 on 30 held-out episodes). The pick among the models on 3
 # validation seeds per scene, which it replaced, cost 2 minutes and handed on a model worse than
@@ -85,7 +87,7 @@ class DemoPlan:
 FULL = DemoPlan(data_scenes=("crossing", "overtaking", "standing_group", "walking_group", "frontal_approach"),
                 data_episodes=7, label_every=2, test_episodes=3, epochs=None, bench_records=None,
                 eval_scenes=("crossing", "overtaking", "frontal_approach"), eval_episodes=3, time_limit=None,
-                data_noise=0.3, dagger_iterations=3, dagger_episodes=6, dagger_epochs=0.5, dagger_rehearse_episodes=2)
+                data_noise=0.3, dagger_iterations=3, dagger_episodes=9, dagger_epochs=0.5, dagger_rehearse_episodes=2)
 # two iterations: the quick demo averages them as the full one does
 QUICK = DemoPlan(data_scenes=("crossing", "frontal_approach"), data_episodes=1, label_every=10, test_episodes=1,
                  epochs=1.0, bench_records=4, eval_scenes=("frontal_approach",), eval_episodes=1, time_limit=4.0,
