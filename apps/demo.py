@@ -1,4 +1,4 @@
-"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (13.5-17 minutes
+"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (11.5-14 minutes
 on 2 cores; --quick is the CI size).
 
     OUT/data/            a small simulated spatial VQA dataset (the oracle driving with DART noise),
@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class DemoPlan:
-    """Sizes of every stage (the full demo: 13.5-17 minutes on 2 cores, 3 of them the first
+    """Sizes of every stage (the full demo: 11.5-14 minutes on 2 cores, 3 of them the first
     training and 2 the control arm; README)."""
 
     data_scenes: tuple[str, ...]
