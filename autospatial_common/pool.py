@@ -142,12 +142,13 @@ def _new_pool(workers: int) -> ProcessPoolExecutor:
 def _map_local(fn, tasks, workers, name) -> Iterator[Any]:
     kept = _kept
     pool = kept.pop(workers, None) if kept is not None else None   # in use: no other call takes it
-    try:
-        futures: list[Future] = [pool.submit(fn, task) for task in tasks] if pool is not None else []
-    except BrokenProcessPool:   # a kept worker died while idle (killed, out of memory): start anew
-        pool.shutdown(wait=True, cancel_futures=True)
-        pool = None
-    if pool is None:
+    futures: list[Future] | None = None
+    if pool is not None:
+        try:
+            futures = [pool.submit(fn, task) for task in tasks]
+        except BrokenProcessPool:   # a kept worker died while idle (killed, out of memory): start anew
+            pool.shutdown(wait=True, cancel_futures=True)
+    if futures is None:
         pool = _new_pool(workers)
         futures = [pool.submit(fn, task) for task in tasks]
     try:
