@@ -225,6 +225,19 @@ def record_one(out: Path, model: Path, run: str, plan: DemoPlan) -> Path:
     return path
 
 
+def kernel_note(model: Path) -> list[str]:
+    """The summary's line on the arithmetic the model was trained with (policy.train.kernel_path):
+    another kernel path gives other weights from the same data, and other closed-loop numbers."""
+    from policy.tiny import read_marker
+
+    kernels = read_marker(model).get("kernels")
+    if not kernels:   # a model trained before the marker recorded it
+        return []
+    return [f"Trained with {kernels}. The weights, and so these numbers, repeat bit for bit only on "
+            "that kernel path; on another (AVX2 instead of AVX-512) they differ about as much as "
+            "between two seeds (README \"Reproducibility\")."]
+
+
 def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, dict[str, Any]], plan: DemoPlan) -> Path:
     """demo.md; ``spatial``: the keyword scores by model (the one as trained, the final one)."""
     from apps.dagger import final_reason
@@ -253,6 +266,7 @@ def write_summary(out: Path, paths: dict[str, Path], spatial: dict[str, dict[str
               "", f"With {plan.eval_episodes} seeds per scene one episode moves a rate by "
               f"{1 / (plan.eval_episodes * len(plan.eval_scenes)):.2f}; the same models on 10 seeds per scene: "
               f"`python bench/bench_closed_loop.py --demo {out}`.",
+              "", *kernel_note(paths["model"]),
               "", "![learning curve](dagger/curve.png)", "", "Files:", "",
               *[f"- {name}: `{path}`" for name, path in paths.items()], ""]
     summary = out / "demo.md"

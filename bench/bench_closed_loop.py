@@ -93,7 +93,10 @@ def measure(demo: Path, found: tuple, args) -> dict:
     steps = {name: int(read_marker(path).get("steps") or 0) for name, path in models}
     oracle, straight = (pooled(baselines, name) for name in BASELINES)
     print(f"\n{demo}: held-out seeds {args.seed}-{args.seed + args.episodes - 1} of {', '.join(args.scenes)}: "
-          f"{oracle['episodes']:.0f} episodes a row\n")
+          f"{oracle['episodes']:.0f} episodes a row")
+    # models trained on another kernel path differ bit for bit, and so do these rows
+    kernels = sorted({read_marker(path).get("kernels") or "not recorded" for _, path in models})
+    print(f"trained with: {'; '.join(kernels)} (README \"Reproducibility\")\n")
     print("| run | own training steps | success | collision | min distance (m) |\n|---|---|---|---|---|")
     for name, row in table.items():
         print(f"| {name} | {steps[name]} | {fmt(row['success'])} | {fmt(row['collision'])} | "

@@ -224,6 +224,21 @@ def pick_device(requested: str | None = None) -> str:
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
+def kernel_path(device: str) -> str:
+    """The arithmetic a model is trained with: torch's version and its CPU instruction set (or the
+    GPU). Training is deterministic on one kernel path only. On another one (AVX-512 instead of
+    AVX2, say) the same data and seed give other weights: the roundings differ, and over hundreds
+    of steps those differences grow. The closed-loop results of the tiny model then differ about
+    as much as between two seeds (README "Reproducibility")."""
+    import torch
+
+    if device == "cuda":
+        return f"torch {torch.__version__}, CUDA on {torch.cuda.get_device_name()}"
+    if device == "mps":
+        return f"torch {torch.__version__}, MPS"
+    return f"torch {torch.__version__}, CPU {torch.backends.cpu.get_cpu_capability()}"
+
+
 def _corpus(llava: list[dict[str, Any]]) -> list[str]:
     return [turn["value"].replace("<image>", " ") for item in llava for turn in item["conversations"]]
 
@@ -653,6 +668,7 @@ def train(options: TrainOptions, progress: bool = True) -> dict[str, Any]:
         "first_loss": trainer.first_loss, "final_loss": trainer.running,
         "skipped_records": len(skipped), "system_prompt": opts.system_prompt,
         "dataset_manifest_seed": manifest.get("seed"),
+        "kernels": kernel_path(device),
         # the policy draws its boxes at this size in closed loop, as the training images had them,
         # and marks and grounds with the dataset's labeler settings (min_visible, max_marked, zones)
         "image_size": _image_size(samples),

@@ -2,6 +2,7 @@
 import json
 
 import pytest
+import torch
 from rerun.chunk import RrdReader
 
 from apps.demo import QUICK, run_demo
@@ -54,6 +55,8 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
     assert "| average (final) |" in (dagger / "curve.md").read_text()
     assert "The final model is the average of the iterations' weights" in paths["summary"].read_text()
     assert f"bench/bench_closed_loop.py --demo {out}" in paths["summary"].read_text()
+    assert (f"Trained with torch {torch.__version__}, CPU {torch.backends.cpu.get_cpu_capability()}. "
+            in paths["summary"].read_text())   # the kernel path the weights repeat on
     # the final model answered the same test records, scored as the first model's were
     final_scores = json.loads(paths["final spatial scores"].read_text())
     rescored = score_predictions(paths["dataset"] / "labels.jsonl", out / "spatial-final" / "predictions.jsonl",

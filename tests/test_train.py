@@ -1,8 +1,10 @@
 """Training and spatial answers on a small dataset folder of simple drawn images (one red box)."""
 import dataclasses
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -10,6 +12,8 @@ import pytest
 import torch
 
 from policy.tiny import TinyConfig
+
+ROOT = Path(__file__).resolve().parents[1]
 
 ZONES = [("left", "on the left"), ("slightly_left", "slightly to the left"), ("front", "directly in front"),
          ("slightly_right", "slightly to the right"), ("right", "on the right")]
@@ -233,6 +237,22 @@ def test_lora_run_saves_a_merged_model_and_its_adapter(dataset, tmp_path):
     merged = AutoModelForImageTextToText.from_pretrained(out)
     assert not any("lora" in name for name, _ in merged.named_parameters())
     assert batch_loss(out, dataset) < batch_loss(out / "untrained", dataset)
+
+
+def test_the_trained_model_records_its_kernel_path(trained):
+    """The marker names the arithmetic the weights came from: another instruction set gives other
+    weights from the same data (README "Reproducibility"), so the path must follow the one in use."""
+    from policy.tiny import read_marker
+    from policy.train import kernel_path
+
+    model_dir, _ = trained
+    here = f"torch {torch.__version__}, CPU {torch.backends.cpu.get_cpu_capability()}"
+    assert read_marker(model_dir)["kernels"] == kernel_path("cpu") == here
+    held = subprocess.run([sys.executable, "-c", "from policy.train import kernel_path; print(kernel_path('cpu'))"],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT,
+                          env={**os.environ, "ATEN_CPU_CAPABILITY": "default"})
+    assert held.returncode == 0, held.stderr
+    assert held.stdout.strip() == f"torch {torch.__version__}, CPU DEFAULT"
 
 
 def test_the_trained_model_marks_and_drives_with_its_datasets_rule(trained):
