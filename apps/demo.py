@@ -235,7 +235,7 @@ def kernel_note(model: Path) -> list[str]:
     if not kernels:   # a model trained before the marker recorded it
         return []
     return [f"Trained with {kernels}. The weights, and so these numbers, repeat bit for bit only on "
-            "that kernel path; on another (AVX2 instead of AVX-512) they differ about as much as "
+            "that kernel path; with another instruction set or GPU they differ about as much as "
             "between two seeds (README \"Reproducibility\")."]
 
 
