@@ -90,12 +90,13 @@ def measure(demo: Path, found: tuple, args) -> dict:
         metrics = run([f"vlm:{path}"], name.replace(" ", "-"))
         table[name] = pooled(metrics, metrics["config"]["policy_names"][0])
         episodes[name] = metrics["episodes"]
-    steps = {name: int(read_marker(path).get("steps") or 0) for name, path in models}
+    markers = {name: read_marker(path) for name, path in models}
+    steps = {name: int(marker.get("steps") or 0) for name, marker in markers.items()}
     oracle, straight = (pooled(baselines, name) for name in BASELINES)
     print(f"\n{demo}: held-out seeds {args.seed}-{args.seed + args.episodes - 1} of {', '.join(args.scenes)}: "
           f"{oracle['episodes']:.0f} episodes a row")
     # models trained on another kernel path differ bit for bit, and so do these rows
-    kernels = sorted({read_marker(path).get("kernels") or "not recorded" for _, path in models})
+    kernels = sorted({marker.get("kernels") or "not recorded" for marker in markers.values()})
     print(f"trained with: {'; '.join(kernels)} (README \"Reproducibility\")\n")
     print("| run | own training steps | success | collision | min distance (m) |\n|---|---|---|---|---|")
     for name, row in table.items():
