@@ -58,7 +58,9 @@ class DemoPlan:
     time_limit: float | None          # seconds per episode (None: each scene's own)
     image_size: tuple[int, int] = (160, 120)  # training images: the tiny model reads them at 96 px
     data_noise: float = 0.0           # DART: share of the oracle's decision periods driven off course (generate --noise)
-    downsample_empty: int | None = None       # None: train's default (4 for the tiny model)
+    # None: train's default (4 for the tiny model: one in 4 records without a marked pedestrian and with
+    # the goal ahead; every one with the goal beside, out of view or behind, policy.train.goal_off_course)
+    downsample_empty: int | None = None
     dagger_iterations: int = 1
     dagger_episodes: int = 3          # visited episodes per scene and iteration
     # visited episodes per iteration in each data scene DAgger does not evaluate (DaggerPlan.rehearse)

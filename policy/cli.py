@@ -76,8 +76,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--downsample", type=positive_int, default=1,
                    help="keep one in D of the records without a manual round 2 (the paper's Dy)")
     p.add_argument("--downsample-empty", type=positive_int, default=None,
-                   help="of those, keep one in E of the records without any marked pedestrian "
-                        "(default: 4 tiny, 1 checkpoints)")
+                   help="of those, keep one in E of the records without any marked pedestrian and with the "
+                        "goal ahead; those with the goal beside, out of view or behind are all kept, "
+                        "they teach the turn back to it (default: 4 tiny, 1 checkpoints)")
     p.add_argument("--repeat-avoiding", type=positive_int, default=None,
                    help="use records where the expert swerves, slows or yields for someone N times per epoch "
                         "(default: 3 tiny, 1 checkpoints)")

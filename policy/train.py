@@ -8,7 +8,8 @@
   ``OUT/untrained`` and trains all of it (lr 2e-3, batch 8, no accumulation).
 - Data mixing like the paper's: ``manual`` = how many manual round-2 annotations are used (the
   others keep their round 1 only), ``downsample`` = keep one in D of the other records,
-  ``downsample_empty`` = of those, keep one in E of the records without any marked pedestrian,
+  ``downsample_empty`` = of those, keep one in E of the records without any marked pedestrian
+  whose goal is ahead (``goal_off_course`` records, where the expert turns to its goal, are kept),
   ``auto_round2`` = keep the simulator's automatic round 2 or drop it.
 - Records whose labels carry ``split`` are trained on only when ``split == "train"``.
 - The loop is the Hugging Face ``Trainer``: checkpoints every ``save_every`` optimizer steps in
@@ -76,8 +77,10 @@ class TrainOptions:
     lora_dropout: float = 0.05
     manual: int | None = None  # manual round-2 annotations used (None: all)
     downsample: int = 1  # keep one in D of the records without a (used) manual round 2
-    # and one in E of those without any marked pedestrian (no spatial facts to learn). None: 4 for
-    # tiny, whose small budget is better spent on records with pedestrians; 1 (all) for a checkpoint
+    # and one in E of those without any marked pedestrian (no spatial facts to learn) and with the goal
+    # ahead. None: 4 for tiny, whose small budget is better spent on records with pedestrians; 1 (all)
+    # for a checkpoint. Empty records with the goal beside, out of view or behind are all kept: most of
+    # the turns back to a lost goal have nobody in view (README "Closed loop").
     downsample_empty: int | None = None
     # Records where the expert turns off the goal-seeking course or slows for someone (their
     # automatic round 2's reason relation is yield, pass_behind, pass_left, pass_right or slow_down)
@@ -155,6 +158,13 @@ def _strip_round2(llava: dict[str, Any]) -> dict[str, Any]:
     return {**llava, "conversations": list(llava["conversations"][:2])}
 
 
+def goal_off_course(label: dict[str, Any]) -> bool:
+    """The goal is beside the robot (zone left or right), out of view or behind it: the expert turns
+    towards it. Such records are what teaches a policy to turn back to a goal it has lost."""
+    goal = label.get("goal") or {}
+    return bool(goal) and (goal.get("where") != "in_view" or goal.get("zone") in ("left", "right"))
+
+
 def select_records(records: list[Any], options: TrainOptions) -> tuple[list[dict[str, Any]], dict[str, int]]:
     """The llava entries used for training after the split and the mixing options, and counts."""
     rng = random.Random(f"mix/{options.seed}")
@@ -174,7 +184,7 @@ def select_records(records: list[Any], options: TrainOptions) -> tuple[list[dict
     if options.downsample > 1:
         others = [o for o in others if rng.randrange(options.downsample) == 0]
     if options.downsample_empty > 1:
-        empty = {r.id for r in train if not r.label.get("pedestrians")}
+        empty = {r.id for r in train if not r.label.get("pedestrians") and not goal_off_course(r.label)}
         others = [o for o in others if o["id"] not in empty or rng.randrange(options.downsample_empty) == 0]
     chosen = [r.llava for r in keep_manual] + others
     if options.repeat_avoiding > 1:

@@ -170,6 +170,32 @@ def test_mixing_options_select_records(dataset):
     assert 0 < down_counts["used"] < 20 and [r["id"] for r in down] == [r["id"] for r in again]
 
 
+def test_downsampling_empty_records_keeps_those_where_the_expert_turns_to_its_goal():
+    """Records without a marked pedestrian are thinned out, except where the goal is beside the
+    robot, out of view or behind it: those teach the turn back to a lost goal."""
+    from types import SimpleNamespace
+
+    from policy.train import TrainOptions, goal_off_course, select_records
+
+    goals = [{"where": "in_view", "zone": "front"}, {"where": "in_view", "zone": "slightly_left"},
+             {"where": "in_view", "zone": "right"}, {"where": "behind_left", "zone": None},
+             {"where": "out_of_view_right", "zone": None}]
+    records = []
+    for i in range(200):
+        goal = goals[i % len(goals)]
+        rid = f"r-{i:03d}"
+        records.append(SimpleNamespace(id=rid, label={"split": "train", "round2": "automatic", "pedestrians": [],
+                                                      "goal": goal},
+                                       llava={"id": rid, "conversations": [{}, {}, {}, {}]}))
+    chosen, _ = select_records(records, TrainOptions(data="d", model="tiny", out="o", downsample_empty=4).resolved())
+    kept = {c["id"] for c in chosen}
+    turning = {r.id for r in records if goal_off_course(r.label)}
+    assert len(turning) == 120 and turning <= kept      # in_view right, behind, out of view: all kept
+    ahead_kept = len(kept - turning)
+    assert 10 <= ahead_kept <= 35                       # about one in 4 of the 80 with the goal ahead
+    assert not goal_off_course({}) and not goal_off_course({"goal": {"where": "in_view", "zone": "front"}})
+
+
 def test_answer_spatial_asks_the_test_records(trained, dataset, tmp_path):
     from policy.spatial import answer_spatial
 
