@@ -1,5 +1,5 @@
-"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (6-14 minutes
-on 2 cores, by the machine; --quick is the CI size).
+"""`autospatial-sim demo`: the whole loop at small scale on the embedded default (7-8 minutes
+on this project's 2-core EPYC, more on slower cores: README; --quick is the CI size).
 
     OUT/data/            a small simulated spatial VQA dataset (the oracle driving with DART noise),
                          split train/test by episode: the test side is episodes of every scene of
@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class DemoPlan:
-    """Sizes of every stage (the full demo: 6-14 minutes on 2 cores, by the machine, about a
+    """Sizes of every stage (the full demo: 7-8 minutes on this project's 2 cores, about a
     quarter of it the first training and a fifth the control arm; README)."""
 
     data_scenes: tuple[str, ...]
@@ -73,11 +73,12 @@ class DemoPlan:
     seed: int = 0
 
 
-# the full demo (6-14 minutes on 2 cores by the machine, README); `train` runs with its defaults. Three DAgger
+# the full demo (7-8 minutes on this project's 2 cores, README); `train` runs with its defaults. Three DAgger
 # iterations of 9 visited episodes per scene at half an epoch each (6 tied the control arm over
 # seeds 0-3, 0.78 / 0.17 against 0.80 / 0.19; 9 beat it on every seed with AVX2 kernels, pooled
 # 0.84 / 0.09 against 0.73 / 0.24, but with AVX-512 on seed 3 only, 0.68 / 0.23 against 0.76 / 0.23;
-# both pooled 0.76 / 0.16 against 0.75 / 0.23, README "Closed loop"); the final model is the average
+# both pooled 0.76 / 0.16 against 0.75 / 0.23; with train keeping the empty records whose goal is off
+# course, both pooled 0.77 / 0.14 against 0.67 / 0.29, README "Closed loop"); the final model is the average
 # of the three iterations' weights (apps/dagger.py; README "Closed loop" and
 # bench/bench_closed_loop.py: seeds 0-3 on 30 held-out episodes). The pick among the models on 3
 # validation seeds per scene, which it replaced, cost 2 minutes and handed on a model worse than
