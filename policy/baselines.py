@@ -42,7 +42,12 @@ def seek_heading(goal: np.ndarray, camera: Mapping[str, Any] | None = None) -> s
     from labeler.grounding import ground_goal
     from labeler.model import Camera
 
-    place = ground_goal(np.asarray(goal, dtype=float), Camera.from_info(camera))
+    return place_heading(ground_goal(np.asarray(goal, dtype=float), Camera.from_info(camera)))
+
+
+def place_heading(place: Mapping[str, Any]) -> str:
+    """The heading towards a goal at ``place`` (``labeler.grounding.ground_goal``'s, as a label's
+    ``goal`` holds it): its zone's heading in view, else a full turn to its side."""
     if place["where"] == "in_view":
         return _ZONE_HEADING[place["zone"]]
     return "left" if place["where"] in ("out_of_view_left", "behind_left") else "right"

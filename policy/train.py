@@ -159,10 +159,13 @@ def _strip_round2(llava: dict[str, Any]) -> dict[str, Any]:
 
 
 def goal_off_course(label: dict[str, Any]) -> bool:
-    """The goal is beside the robot (zone left or right), out of view or behind it: the expert turns
-    towards it. Such records are what teaches a policy to turn back to a goal it has lost."""
-    goal = label.get("goal") or {}
-    return bool(goal) and (goal.get("where") != "in_view" or goal.get("zone") in ("left", "right"))
+    """The goal is beside the robot (zone left or right), out of view or behind it: the expert's
+    goal-seeking action is a full turn (``policy.baselines.place_heading``). Such records are what
+    teaches a policy to turn back to a goal it has lost."""
+    from policy.baselines import place_heading
+
+    goal = label.get("goal")
+    return bool(goal) and place_heading(goal) in ("left", "right")
 
 
 def select_records(records: list[Any], options: TrainOptions) -> tuple[list[dict[str, Any]], dict[str, int]]:
