@@ -245,9 +245,9 @@ def kernel_path(device: str) -> str:
     as much as between two seeds (README "Reproducibility")."""
     import torch
 
-    if device == "cuda":
-        return f"torch {torch.__version__}, CUDA on {torch.cuda.get_device_name()}"
-    if device == "mps":
+    if device.startswith("cuda"):   # "cuda" or "cuda:N" (--device)
+        return f"torch {torch.__version__}, CUDA on {torch.cuda.get_device_name(torch.device(device))}"
+    if device.startswith("mps"):
         return f"torch {torch.__version__}, MPS"
     return f"torch {torch.__version__}, CPU {torch.backends.cpu.get_cpu_capability()}"
 
