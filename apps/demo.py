@@ -48,7 +48,7 @@ class DemoPlan:
     # seed 1's two frontal approaches, and its direction score was 0.41 where 15 fresh episodes
     # scored 0.73 (README "Closed loop").
     test_episodes: int
-    epochs: float | None              # None: train's default (5 for the tiny model)
+    epochs: float | None              # None: train's default (7 for the tiny model)
     # test records the spatial benchmark answers (None: the whole test split). The first 40 of an
     # earlier six-scene demo's split came from two standing_group episodes and scored 0.738 where
     # its whole split (224 records) scored 0.583: a part of the split is not a measurement.

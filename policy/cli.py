@@ -62,7 +62,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default="tiny", help="'tiny' or a local Hugging Face checkpoint folder")
     p.add_argument("--out", required=True, help="folder for the trained model (and its checkpoints)")
     p.add_argument("--epochs", type=positive_float, default=None,
-                   help="passes over the data, fractions allowed (default: 5 tiny, 3 checkpoints)")
+                   help="passes over the data, fractions allowed (default: 7 tiny, 3 checkpoints)")
     p.add_argument("--lr", type=positive_float, default=None, help="learning rate (default: 2e-3 tiny, 2e-5 LoRA)")
     p.add_argument("--batch-size", type=positive_int, default=None, help="records per micro-batch (default: 8)")
     p.add_argument("--grad-accum", type=positive_int, default=None,
