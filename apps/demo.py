@@ -78,7 +78,8 @@ class DemoPlan:
 # seeds 0-3, 0.78 / 0.17 against 0.80 / 0.19; 9 beat it on every seed with AVX2 kernels, pooled
 # 0.84 / 0.09 against 0.73 / 0.24, but with AVX-512 on seed 3 only, 0.68 / 0.23 against 0.76 / 0.23;
 # both pooled 0.76 / 0.16 against 0.75 / 0.23; with train keeping the empty records whose goal is off
-# course, both pooled 0.77 / 0.14 against 0.67 / 0.29, README "Closed loop"); the final model is the average
+# course, both pooled 0.77 / 0.14 against 0.67 / 0.29; with train's 7 epochs
+# instead of 5, 0.86 / 0.09 against 0.78 / 0.22, README "Closed loop"); the final model is the average
 # of the three iterations' weights (apps/dagger.py; README "Closed loop" and
 # bench/bench_closed_loop.py: seeds 0-3 on 30 held-out episodes). The pick among the models on 3
 # validation seeds per scene, which it replaced, cost 2 minutes and handed on a model worse than

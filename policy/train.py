@@ -38,11 +38,11 @@ from autospatial_common.files import atomic_write_text, json_safe
 TINY = "tiny"
 PAPER_LR, PAPER_BATCH, PAPER_ACCUM = 2e-5, 8, 4
 TINY_LR, TINY_BATCH, TINY_ACCUM = 2e-3, 8, 1
-PAPER_EPOCHS, TINY_EPOCHS, TINY_DOWNSAMPLE_EMPTY, TINY_REPEAT_AVOIDING = 3.0, 7.0, 4, 3
 # 7 epochs for the tiny model, not 5: it still underfits the grounding at 5 (seed 1's model scored
 # the same on its own training records as on the held-out split, 0.59); at 7 the demo's seeds 0-3
 # score 0.69-0.76 on the split after DAgger instead of 0.65-0.76 (mean 0.724 against 0.699) and drive
 # better: 0.86 / 0.09 success / collisions against 0.77 / 0.14 over both kernel paths (README "Closed loop").
+PAPER_EPOCHS, TINY_EPOCHS, TINY_DOWNSAMPLE_EMPTY, TINY_REPEAT_AVOIDING = 3.0, 7.0, 4, 3
 # The tiny model's answers are mostly template words it learns within the first epoch; what it
 # must read from the image is in the grounding phrases, one answer token in 8 (a zone: one in 28,
 # the demo's seed-0 data). Counted 4 times, the demo's seeds 1 and 3 scored 0.559 / 0.665 on their splits as trained
