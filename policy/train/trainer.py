@@ -158,28 +158,12 @@ def answer_token_weights(processor, vocab: int, grounding: float, action: float 
     return weights
 
 
-def weighted_token_loss(logits, labels, token_weights):
-    """The next-token cross-entropy averaged over the label tokens, each weighted by
-    ``token_weights[its id]``; with all weights 1 it is the causal LM loss Hugging Face computes
-    (labels aligned with the inputs, shifted here; ``IGNORE_INDEX`` marks what is not an answer)."""
-    import torch
-
-    from policy.models.batching import IGNORE_INDEX
-
-    target = labels[:, 1:]
-    logits = logits[:, :-1].float()
-    mask = target.ne(IGNORE_INDEX)
-    safe = target.clamp(min=0)
-    losses = torch.nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), safe.reshape(-1),
-                                               reduction="none").view_as(target)
-    weights = token_weights[safe] * mask
-    return (losses * weights).sum() / weights.sum()
-
-
-def answer_loss(model, inputs, return_outputs: bool = False):
-    """The causal LM loss (the mean over the label tokens, as Hugging Face computes it) from the
-    logits of the answer positions only: a real checkpoint's prompt and image tokens are most of a
-    sequence, and their (tokens x vocabulary) logits most of a step's memory."""
+def answer_loss(model, inputs, return_outputs: bool = False, token_weights=None):
+    """The causal LM loss over the label tokens (the mean, as Hugging Face computes it; with
+    ``token_weights``, a (vocab,) tensor from answer_token_weights, the mean weighted by
+    ``token_weights[each target id]``), from the logits of the answer positions only: the
+    prompt and image tokens are three quarters of a sequence, and their (tokens x vocabulary)
+    logits would be most of the tiny model's output layer compute and of a real checkpoint's memory."""
     import torch
 
     from policy.models.batching import IGNORE_INDEX
@@ -188,7 +172,13 @@ def answer_loss(model, inputs, return_outputs: bool = False):
     keep = torch.zeros_like(labels, dtype=torch.bool)
     keep[:, :-1] = labels[:, 1:].ne(IGNORE_INDEX)   # the position before each label token predicts it
     outputs = model(**{k: v for k, v in inputs.items() if k != "labels"}, logits_to_keep=keep)
-    loss = torch.nn.functional.cross_entropy(outputs.logits.float(), labels[:, 1:][keep[:, :-1]])
+    target = labels[:, 1:][keep[:, :-1]]
+    if token_weights is None:
+        loss = torch.nn.functional.cross_entropy(outputs.logits.float(), target)
+    else:
+        losses = torch.nn.functional.cross_entropy(outputs.logits.float(), target, reduction="none")
+        weights = token_weights[target]
+        loss = (losses * weights).sum() / weights.sum()
     return (loss, outputs) if return_outputs else loss
 
 
@@ -244,23 +234,20 @@ def _trainer_parts(sampler: type):
             if "pixel_values" in inputs:
                 inputs = {**inputs,
                           "pixel_values": inputs["pixel_values"].to(self.accelerator.unwrap_model(model).dtype)}
-            if self.opts.grounding_weight != 1.0 or self.opts.action_weight != 1.0:
-                loss = self._weighted_loss(model, inputs, return_outputs)
-            else:
-                loss = answer_loss(model, inputs, return_outputs)
+            weighted = self.opts.grounding_weight != 1.0 or self.opts.action_weight != 1.0
+            loss = answer_loss(model, inputs, return_outputs, self._token_weights(model) if weighted else None)
             value = float((loss[0] if return_outputs else loss).detach())
             self.first_loss = value if self.first_loss is None else self.first_loss
             self.running = value if self.running is None else 0.9 * self.running + 0.1 * value
             return loss
 
-        def _weighted_loss(self, model, inputs, return_outputs):
-            outputs = model(**{k: v for k, v in inputs.items() if k != "labels"})
+        def _token_weights(self, model):
             if self.token_weights is None:
-                self.token_weights = answer_token_weights(self.data_collator.processor, outputs.logits.shape[-1],
+                vocab = self.accelerator.unwrap_model(model).get_output_embeddings().weight.shape[0]
+                self.token_weights = answer_token_weights(self.data_collator.processor, vocab,
                                                           self.opts.grounding_weight,
-                                                          self.opts.action_weight).to(outputs.logits.device)
-            loss = weighted_token_loss(outputs.logits, inputs["labels"], self.token_weights)
-            return (loss, outputs) if return_outputs else loss
+                                                          self.opts.action_weight).to(self.accelerator.device)
+            return self.token_weights
 
     class Progress(TrainerCallback):
         """The progress bar, train_log.jsonl, --stop-after and the run state in each checkpoint."""

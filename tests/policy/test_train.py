@@ -331,7 +331,7 @@ def test_answer_weights_weigh_grounding_and_action_tokens_and_otherwise_are_the_
     from policy.models.images import load_rgb
     from policy.models.prompts import grounding_phrases
     from policy.models.tiny import build_tiny_model
-    from policy.train.trainer import answer_token_weights, weighted_token_loss
+    from policy.train.trainer import answer_loss, answer_token_weights
 
     # the tiny default vocabulary, where every action phrase is one token (TINY_TEST_MODEL's 400 split them)
     records = json.loads((toy_dataset / "llava.json").read_text())
@@ -357,10 +357,12 @@ def test_answer_weights_weigh_grounding_and_action_tokens_and_otherwise_are_the_
 
     assert texts(5.0) and texts(5.0) <= phrases and not texts(1.0) & (phrases | actions)
     assert texts(3.0) and texts(3.0) <= actions
-    # weights all 1: exactly the causal LM loss the model computes itself
-    ones = torch.ones(vocab)
-    assert (float(weighted_token_loss(outputs.logits, batch["labels"], ones))
-            == pytest.approx(float(outputs.loss), rel=1e-5))
+    # weights all 1, or none: exactly the causal LM loss the model computes itself over every position
+    with torch.no_grad():
+        ones = float(answer_loss(model, batch, token_weights=torch.ones(vocab)))
+        plain = float(answer_loss(model, batch))
+    assert ones == pytest.approx(float(outputs.loss), rel=1e-5)
+    assert plain == pytest.approx(float(outputs.loss), rel=1e-5)
     # weighted: a weighted mean over the label tokens, grounding tokens counting five times, actions three
     target, logits = batch["labels"][:, 1:], outputs.logits[:, :-1]
     mask = target.ne(IGNORE_INDEX)
@@ -368,7 +370,9 @@ def test_answer_weights_weigh_grounding_and_action_tokens_and_otherwise_are_the_
     w = weights[target[mask]]
     assert 0 < int((w == 5.0).sum()) and 0 < int((w == 3.0).sum()) and int((w == 1.0).sum()) > 0
     expected = float((per_token * w).sum() / w.sum())
-    assert float(weighted_token_loss(outputs.logits, batch["labels"], weights)) == pytest.approx(expected, rel=1e-5)
+    with torch.no_grad():
+        weighted = float(answer_loss(model, batch, token_weights=weights))
+    assert weighted == pytest.approx(expected, rel=1e-5)
     assert expected != pytest.approx(float(outputs.loss), rel=1e-3)
 
 
