@@ -16,7 +16,11 @@ fast local planner, under a safety shield (docs/LATENCY.md, "Fast-slow control")
   heading of now, at its speed). A side asks the planner for no more than what stays true of a
   stale answer. The term's weight decays with the age of the observation behind the intent, exp(-age / tau):
   a stale intent bends the plan less (the exponential decay of a stale VLM choice of Peng et
-  al. 2026, arXiv:2606.20458, here over a vocabulary instead of trajectories).
+  al. 2026, arXiv:2606.20458, here over a vocabulary instead of trajectories). A social intent
+  (a swerve or a slower speed: the slow policy saw someone to make way for) also widens the
+  planner's comfort margin to pedestrians (``intent_margin_m``, decaying the same way): the slow
+  policy modulates the planner's parameters, as in LISN (arXiv:2512.09920), where a raw
+  heading would only repeat the planner's own choice late.
 - **Shield.** The chosen action's rollout gives its time to contact, the first rollout time at
   which the robot would touch a person or a wall; below ``shield_ttc_s`` the command is vetoed
   and the robot slows (same heading), else stops, else takes the action whose contact comes
@@ -62,12 +66,17 @@ class HybridConfig:
     intent_heading_weight: float = 0.5
     intent_speed_weight: float = 0.5
     intent_tau_s: float = 3.0          # the intent's weight decays as exp(-age / tau)
+    # A social intent (a swerve off the goal-seeking heading, or a speed below normal: the slow
+    # policy has seen someone to make way for) asks the planner's proximity cost for this much more
+    # surface clearance (m) to every pedestrian, at age 0, decaying as the intent's weight does;
+    # walls keep the planner's own comfort, so doorways stay passable. 0: off.
+    intent_margin_m: float = 0.4
     shield_ttc_s: float = 2.0          # a command whose time to contact is below this is vetoed
 
     def __post_init__(self) -> None:
         if self.track not in TRACKING:
             raise ValueError(f"HybridConfig.track must be one of {', '.join(TRACKING)}, got {self.track!r}")
-        for name in ("intent_heading_weight", "intent_speed_weight"):
+        for name in ("intent_heading_weight", "intent_speed_weight", "intent_margin_m"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"HybridConfig.{name} must be a finite number >= 0, got {getattr(self, name)!r}")
         for name in ("intent_tau_s", "shield_ttc_s"):
@@ -105,19 +114,29 @@ class IntentPlanner(OraclePolicy):
         super().__init__(planner=config.planner, **kwargs)
         self.config = config
         self._track: tuple[int, int, int, float] | None = None   # (seek, intended heading, speed index, weight)
+        self._margin_m = 0.0   # the social intent's extra clearance to pedestrians (HybridConfig.intent_margin_m)
 
     def plan(self, observation: Mapping[str, Any], info: Mapping[str, Any], intent: Intent | None) -> tuple[
             Decision, Action | None]:
         """The planner's decision for this state tracking ``intent``, and the intended action (None without one)."""
-        self._track, intended = None, None
+        self._track, self._margin_m, intended = None, 0.0, None
         if intent is not None and intent.offset is not None:
             seek = seek_heading(np.asarray(observation["goal"], dtype=float), info.get("camera"))
             heading = min(max(HEADINGS.index(seek) + intent.offset, 0), len(HEADINGS) - 1)
             intended = Action(HEADINGS[heading], intent.action.speed)
             age = max(float(info.get("t", 0.0)) - intent.observed_t, 0.0)
-            self._track = (HEADINGS.index(seek), heading, SPEEDS.index(intended.speed),
-                           math.exp(-age / self.config.intent_tau_s))
+            weight = math.exp(-age / self.config.intent_tau_s)
+            self._track = (HEADINGS.index(seek), heading, SPEEDS.index(intended.speed), weight)
+            if intent.offset != 0 or intended.speed != "normal":
+                self._margin_m = self.config.intent_margin_m * weight
         return self.decide(observation, info), intended
+
+    def _comfort_margins(self, truth: FrameTruth) -> np.ndarray | None:
+        if self._margin_m == 0.0:
+            return None
+        margins = np.zeros(len(truth.ped_positions) + len(truth.walls))
+        margins[:len(truth.ped_positions)] = self._margin_m
+        return margins
 
     def _costs(self, truth: FrameTruth, goal_tolerance: float) -> tuple[np.ndarray, np.ndarray]:
         costs, risk = super()._costs(truth, goal_tolerance)

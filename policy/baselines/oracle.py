@@ -152,24 +152,34 @@ class OraclePolicy(Policy):
         path, yaw_end = self._rollouts(truth, goal_tolerance)  # (A, T, 2), (A,)
         times = p.step_s * np.arange(1, path.shape[1] + 1)
         per_obstacle = self._clearances(truth, path, times)  # (A, T, K)
+        margins = self._comfort_margins(truth)
+        # what the proximity cost reads: each obstacle's clearance less the extra margin asked of it
+        near_obstacle = per_obstacle if margins is None else per_obstacle - margins
         clearance = per_obstacle.min(-1) if per_obstacle.shape[-1] else np.full(path.shape[:2], np.inf)
+        near = near_obstacle.min(-1) if per_obstacle.shape[-1] else clearance
         progress = np.linalg.norm(truth.goal) - np.linalg.norm(path[:, -1] - truth.goal, axis=1)
         to_goal = truth.goal[None, :] - path[:, -1]
         bearing = np.arctan2(to_goal[:, 1], to_goal[:, 0]) - yaw_end
         reached = np.linalg.norm(to_goal, axis=1) <= goal_tolerance
         heading = np.where(reached, 0.0, np.abs(wrap_angle(bearing)))
-        costs = self._risk(clearance, times) - p.w_progress * progress + p.w_heading * heading
-        return costs, self._risk(np.moveaxis(per_obstacle, -1, 1), times)
+        costs = self._risk(clearance, times, near) - p.w_progress * progress + p.w_heading * heading
+        return costs, self._risk(np.moveaxis(per_obstacle, -1, 1), times, np.moveaxis(near_obstacle, -1, 1))
 
-    def _risk(self, clearance: np.ndarray, times: np.ndarray) -> np.ndarray:
-        """Collision + proximity cost of surface clearances (..., T) along rollouts."""
+    def _comfort_margins(self, truth: FrameTruth) -> np.ndarray | None:
+        """Surface clearance (m) asked of each obstacle (the pedestrians of ``truth``, then its
+        walls) beyond ``comfort_m`` by the proximity cost; None: none (the oracle's own)."""
+        return None
+
+    def _risk(self, clearance: np.ndarray, times: np.ndarray, near: np.ndarray) -> np.ndarray:
+        """Collision + proximity cost of surface clearances (..., T) along rollouts; ``near``: the
+        clearances the proximity cost reads (``clearance`` less the comfort margins)."""
         p = self.planner
         steps = clearance.shape[-1]
         weights = p.discount ** times
         collided = clearance < 0
         first = np.where(collided.any(-1), collided.argmax(-1), steps)
         collision = p.w_collision * collided.any(-1) * (1.0 + (steps - first) / steps)
-        proximity = p.w_proximity * (weights * np.maximum(0.0, p.comfort_m - clearance) ** 2).sum(-1) * p.step_s
+        proximity = p.w_proximity * (weights * np.maximum(0.0, p.comfort_m - near) ** 2).sum(-1) * p.step_s
         return collision + proximity
 
     def _reason(self, truth: FrameTruth, obstacle_risk: np.ndarray, chosen: Action, seek: Action) -> dict[str, Any]:

@@ -69,6 +69,36 @@ def test_the_slow_intent_picks_the_side_and_fades_with_its_age():
     assert plan(Intent(left, left.phrase(), offset=None, observed_t=30.0)).endswith("right")   # unparseable
 
 
+def test_a_social_intent_widens_the_planners_margin_to_people_and_only_to_people():
+    # a person standing 4 m ahead, 1.3 m to the left: 0.7 m of surface clearance on the straight
+    # way, above the planner's comfort (0.6), so the planner alone heads straight for the goal; a
+    # fresh social intent (slow down: the slow policy saw someone) asks 0.4 m more and the plan
+    # keeps away from that person; a wall at the same place asks nothing more
+    from policy.hybrid import Intent
+
+    person = {"id": 1, "position": [4.0, 1.3], "velocity": [0.0, 0.0], "radius": 0.3}
+    info = {"t": 10.0, "dt": 0.2, "robot": {"x": 0.0, "y": 0.0, "yaw": 0.0, "v": 1.0, "omega": 0.0, "radius": 0.3,
+                                           "goal": [10.0, 0.0], "goal_tolerance": 0.5},
+            "pedestrians": [person], "walls": []}
+    observation = {"goal": np.array([10.0, 0.0]), "velocity": np.array([1.0, 0.0])}
+    slow, ahead = Action("straight", "slow"), Action("straight", "normal")
+
+    def plan(intent, margin=0.4, state=info):
+        hybrid = make_policy("fast", intent_margin_m=margin)
+        hybrid.reset(seed=0)
+        hybrid.due(observation, state)
+        return hybrid.fast.plan(observation, state, intent)[0].action
+
+    social = Intent(slow, slow.phrase(), offset=0, observed_t=10.0)
+    assert plan(None) == ahead
+    assert plan(social) != ahead
+    assert plan(social, margin=0.0) == ahead                                            # off
+    assert plan(Intent(ahead, ahead.phrase(), offset=0, observed_t=10.0)) == ahead      # not a social intent
+    assert plan(Intent(slow, slow.phrase(), offset=0, observed_t=-60.0)) == ahead       # 70 s old: faded
+    wall = {**info, "pedestrians": [], "walls": [[3.0, 1.3 - 0.3, 5.0, 1.3 - 0.3]]}
+    assert plan(None, state=wall) == ahead and plan(social, state=wall) == ahead
+
+
 def test_the_fast_layer_commands_while_the_slow_answer_is_in_flight():
     keep = Outputs()
     result, rows = run(make_policy("hybrid:oracle"), ("2", "stop"), scene="crossing", time_limit=20.0, hooks=[keep])
