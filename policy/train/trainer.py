@@ -163,7 +163,8 @@ def answer_loss(model, inputs, return_outputs: bool = False, token_weights=None)
     ``token_weights``, a (vocab,) tensor from answer_token_weights, the mean weighted by
     ``token_weights[each target id]``), from the logits of the answer positions only: the
     prompt and image tokens are three quarters of a sequence, and their (tokens x vocabulary)
-    logits would be most of the tiny model's output layer compute and of a real checkpoint's memory."""
+    logits, never part of the loss, would cost the tiny model compute and a real checkpoint most
+    of a step's memory."""
     import torch
 
     from policy.models.batching import IGNORE_INDEX
