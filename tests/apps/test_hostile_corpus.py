@@ -623,7 +623,10 @@ def test_no_lock_file_stays_beside_an_output_however_the_run_ends(ending, tmp_pa
             "--image-size", "96x72", "--quiet", "--shard-episodes", "1", "--out", str(out)]
     if ending == "failure":
         argv += ["--config", str(BAD / "configs" / "labeler_unknown.json")]
-    proc = subprocess.Popen(argv, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Ctrl-C as a terminal delivers it: a child inherits an ignored SIGINT, and Python then never
+    # raises KeyboardInterrupt; something earlier in a full test session leaves it ignored
+    proc = subprocess.Popen(argv, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     if ending in ("ctrl-c", "sigterm"):
         marker = tmp_path / ".data.staging" / "shards" / "00000.json"
         while proc.poll() is None and not marker.exists():
