@@ -114,6 +114,16 @@ def test_a_refused_resume_leaves_the_staging_folder_and_its_shards_as_they_were(
     assert rc == 0 and "shards already written" in out_text, err
 
 
+def _alive(process) -> bool:
+    """Running and not a zombie (a zombie has ended; only its exit status waits to be read)."""
+    import psutil
+
+    try:
+        return process.is_running() and process.status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
 def _workers_of(pid: int) -> list:
     import psutil
 
@@ -122,8 +132,6 @@ def _workers_of(pid: int) -> list:
 
 @pytest.mark.parametrize("backend", ["local", "ray"])
 def test_no_worker_outlives_a_sigkilled_parent(backend, tmp_path):
-    import psutil
-
     pytest.importorskip("ray") if backend == "ray" else None
     # far more work than the test waits for (it kills the run), so that a fast machine is still at it
     argv = ["generate", "--scenes", "crossing", "--episodes", "200", "--workers", "2", "--backend", backend,
@@ -138,8 +146,11 @@ def test_no_worker_outlives_a_sigkilled_parent(backend, tmp_path):
     assert len(workers) >= wanted and proc.poll() is None
     proc.kill()
     proc.wait()
-    time.sleep(10)
-    alive = [w for w in workers if w.is_running() and w.status() != psutil.STATUS_ZOMBIE]
+    # Ray's raylet notices the dead driver and stops its workers, which can take well over 10 s on a
+    # loaded 2-core machine; an orphan would still be there at the deadline
+    deadline = time.monotonic() + 90
+    while (alive := [w for w in workers if _alive(w)]) and time.monotonic() < deadline:
+        time.sleep(0.5)
     for worker in alive:                           # leave the machine clean whatever the verdict
         worker.kill()
     assert not alive, [(w.pid, w.name()) for w in alive]

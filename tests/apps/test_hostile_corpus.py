@@ -623,8 +623,9 @@ def test_no_lock_file_stays_beside_an_output_however_the_run_ends(ending, tmp_pa
             "--image-size", "96x72", "--quiet", "--shard-episodes", "1", "--out", str(out)]
     if ending == "failure":
         argv += ["--config", str(BAD / "configs" / "labeler_unknown.json")]
-    # Ctrl-C as a terminal delivers it: a child inherits an ignored SIGINT, and Python then never
-    # raises KeyboardInterrupt; something earlier in a full test session leaves it ignored
+    # Ctrl-C as a terminal delivers it to a command in the foreground. A shell without job control
+    # starts a background job (`.ci/run &`) with SIGINT ignored; pytest, and then this child, would
+    # inherit that, and Python never raises KeyboardInterrupt for an ignored signal
     proc = subprocess.Popen(argv, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     if ending in ("ctrl-c", "sigterm"):
