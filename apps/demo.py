@@ -218,12 +218,14 @@ def record_one(out: Path, model: Path, run: str, plan: DemoPlan) -> Path:
     scene, first held-out seed)."""
     import autospatial_sim
     from autospatial_common.files import partial_path
+    from autospatial_sim.scene import scene_slug
     from eval.replay.record import record_episode
     from policy import make_policy
 
     scene = plan.eval_scenes[0]
-    # named by the run: a folder resumed with more iterations may hand on another model
-    path = out / "recordings" / f"vlm-{run}-{scene}-s{plan.eval_seed}.rrd"
+    # named by the run: a folder resumed with more iterations may hand on another model; a suite's
+    # scene ("francis2023/frontal_approach") by its slug, as episode ids name it, not as a subfolder
+    path = out / "recordings" / f"vlm-{run}-{scene_slug(scene)}-s{plan.eval_seed}.rrd"
     if path.exists():
         print(f"      reusing {path}")
         return path

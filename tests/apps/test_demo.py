@@ -162,3 +162,13 @@ def test_quick_demo_runs_every_stage_and_reuses_them(tmp_path, capsys):
         assert lr == pytest.approx(DaggerPlan.lr_scale * start_lr)
     with pytest.raises(ValueError, match="beta differ"):
         run_dagger(DaggerPlan(**{**held, "beta": 0.25}))
+
+
+def test_a_suite_scenes_recording_lies_beside_the_others_named_as_its_episodes_are(tmp_path, tiny_model):
+    from apps.demo import record_one
+
+    plan = dataclasses.replace(QUICK, eval_scenes=("francis2023/frontal_approach",), time_limit=1.0)
+    path = record_one(tmp_path, tiny_model, "average", plan)
+    # "francis2023/frontal_approach" would otherwise make a folder recordings/vlm-average-francis2023/
+    assert path == tmp_path / "recordings" / f"vlm-average-francis2023-frontal_approach-s{plan.eval_seed}.rrd"
+    assert [p.name for p in (tmp_path / "recordings").iterdir()] == [path.name] and path.stat().st_size > 0
