@@ -100,10 +100,10 @@ QUICK = DemoPlan(data_scenes=("crossing", "frontal_approach"), data_episodes=1, 
 # sized for the 90-minute budget on 2 cores (30 minutes on an idle one). Eight oracle episodes per
 # scene with DART noise, labelled every 3rd step (two and four gave the model too few of the
 # decisions next to walls and people: docs/RESULTS.md "Across the suite"); two DAgger iterations
-# of two visited episodes per scene; every scene is visited and evaluated (nothing to rehearse); one held-out
-# seed per scene and model during the run, from the suite's held-out default (0), where the
-# benchmark (bench/bench_suite_vlm.py) scores more. No control arm: it costs a training and an
-# evaluation and answers a question the 3-scene demo has.
+# of two visited episodes per scene; every scene is visited and evaluated (nothing to rehearse);
+# one held-out seed per scene and model during the run, from the suite's held-out default (0),
+# where the benchmark (bench/bench_suite_vlm.py) scores more. No control arm: it costs a training
+# and an evaluation and answers a question the 3-scene demo has.
 SUITE_SIZES = dict(data_episodes=8, label_every=3, test_episodes=1, epochs=None, bench_records=400, eval_episodes=1,
                    time_limit=None, data_noise=0.3, dagger_iterations=2, dagger_episodes=2, dagger_epochs=0.5,
                    dagger_rehearse_episodes=0, eval_seed=0, dagger_control=False)
